@@ -1,0 +1,194 @@
+"""Scene parts shared by every task: floor, two kinematic bins, the three-camera rig, block building
+and non-overlapping placement. Tasks compose these; a task file holds only its own objects,
+randomisation and success test.
+
+World frame = robot base frame: x forward, y to the robot's left, z up, origin at the robot base.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import sapien
+import torch
+from mani_skill.utils.geometry.rotation_conversions import matrix_to_quaternion
+from mani_skill.utils.structs.actor import Actor
+from mani_skill.utils.structs.pose import Pose
+
+# --------------------------------------------------------------------------- bins
+BIN_CENTERS = {"left": (0.5, 0.2, 0.10), "right": (0.5, -0.2, 0.10)}
+"""Nominal centre of each bin's floor top surface (x, y, z) in metres."""
+BIN_INNER = 0.26
+"""Inner width of a bin (square), metres."""
+BIN_WALL = 0.01
+BIN_WALL_HEIGHT = 0.07
+BIN_NOISE = (0.025, 0.05, 0.05)
+"""Half-widths of the uniform per-episode bin position noise in x, y, z (the paper's values)."""
+BIN_COLOR = (0.55, 0.42, 0.3, 1.0)
+FLOOR_COLOR = (0.82, 0.82, 0.8, 1.0)
+
+BLUE = (0.1, 0.3, 0.9, 1.0)
+ORANGE = (1.0, 0.5, 0.05, 1.0)
+BLOCK_COLORS = (BLUE, ORANGE)
+
+
+def build_floor(scene) -> Actor:
+    """A plane collision and a single flat box for the eye (a handful of triangles)."""
+    b = scene.create_actor_builder()
+    b.add_plane_collision(pose=sapien.Pose(q=[0.7071068, 0, -0.7071068, 0]))
+    b.add_box_visual(
+        pose=sapien.Pose(p=[0.3, 0, -0.005]),
+        half_size=[1.5, 1.5, 0.005],
+        material=sapien.render.RenderMaterial(base_color=FLOOR_COLOR),
+    )
+    b.initial_pose = sapien.Pose()
+    return b.build_static(name="floor")
+
+
+def build_bin(scene, name: str) -> Actor:
+    """An open square bin (floor plate + four walls) as one kinematic actor; its pose is the floor's top centre."""
+    b = scene.create_actor_builder()
+    mat = sapien.render.RenderMaterial(base_color=BIN_COLOR)
+    h, w, t = BIN_WALL_HEIGHT, BIN_INNER / 2, BIN_WALL
+    parts = [((w + t, w + t, t / 2), (0, 0, -t / 2))]  # floor plate, top surface at z = 0
+    parts += [((t / 2, w + t, h / 2), (s * (w + t / 2), 0, h / 2)) for s in (-1, 1)]
+    parts += [((w, t / 2, h / 2), (0, s * (w + t / 2), h / 2)) for s in (-1, 1)]
+    for half, p in parts:
+        b.add_box_collision(pose=sapien.Pose(p=p), half_size=half)
+        b.add_box_visual(pose=sapien.Pose(p=p), half_size=half, material=mat)
+    b.initial_pose = sapien.Pose(p=BIN_CENTERS[name])
+    return b.build_kinematic(name=f"{name}_bin")
+
+
+def build_block(
+    scene, name: str, half: float, color, index: int = 0, density: float = 500.0, scene_idxs=None
+) -> Actor:
+    """A dynamic cube of half edge ``half``; parked out of the way until the episode places it."""
+    b = scene.create_actor_builder()
+    b.add_box_collision(half_size=[half] * 3, density=density)
+    b.add_box_visual(half_size=[half] * 3, material=sapien.render.RenderMaterial(base_color=color))
+    b.initial_pose = sapien.Pose(p=[-1.0 - 0.2 * index, 1.0, half])
+    if scene_idxs is not None:
+        b.set_scene_idxs(scene_idxs)
+    return b.build(name=name)
+
+
+def set_actor_color(actor: Actor, colors: torch.Tensor) -> None:
+    """Set the base colour of every render shape of ``actor`` per sub-scene (``colors``: (num_envs, 4)).
+
+    Used on the CPU backend, where each process holds one scene; on the GPU backend the colours are
+    fixed when the scene is built.
+    """
+    for obj, c in zip(actor._objs, colors.cpu().numpy()):
+        comp = obj.find_component_by_type(sapien.render.RenderBodyComponent)
+        for shape in comp.render_shapes:
+            for part in shape.parts if hasattr(shape, "parts") else [shape]:
+                part.material.base_color = c.tolist()
+
+
+def sample_bin_offsets(b: int, noise_scale: float = 1.0) -> torch.Tensor:
+    """(b, 3) uniform bin position noise within ±BIN_NOISE (call under the env's torch device)."""
+    half = torch.tensor(BIN_NOISE) * noise_scale
+    return (torch.rand(b, 3) * 2 - 1) * half
+
+
+# --------------------------------------------------------------------------- placement
+class PlacementError(RuntimeError):
+    """Raised when objects cannot be placed without overlapping."""
+
+
+WALL_MARGIN = 0.03
+"""Default gap (m) between an object and a bin wall: room for an open finger (1 cm past a 5 cm block, 1.2 cm thick)."""
+
+
+def place_in_bin(
+    bin_xy: torch.Tensor,
+    half_sizes: list[float],
+    margin: float = 0.01,
+    wall_margin: float = WALL_MARGIN,
+    tries: int = 256,
+    occupied=None,
+) -> torch.Tensor:
+    """Sample non-overlapping, axis-aligned positions for square objects inside a bin.
+
+    ``bin_xy``: (b, 2) bin centres; ``half_sizes``: half edge of each object (also the footprint of
+    already ``occupied`` objects given as a list of ((b, 2) xy, half)). Each object keeps at least
+    ``wall_margin`` from the walls and ``margin`` from every other object. Returns (b, n, 2) positions. Raises
+    :class:`PlacementError` if some env has no valid spot after ``tries`` candidates.
+    """
+    b = bin_xy.shape[0]
+    placed: list[tuple[torch.Tensor, float]] = list(occupied or [])
+    out = []
+    for j, h in enumerate(half_sizes):
+        lim = BIN_INNER / 2 - h - wall_margin
+        if lim <= 0:
+            raise PlacementError(
+                f"object {j} (half size {h} m) does not fit in a {BIN_INNER} m bin with wall margin {wall_margin} m"
+            )
+        cand = (torch.rand(b, tries, 2) * 2 - 1) * lim + bin_xy[:, None, :]
+        ok = torch.ones(b, tries, dtype=torch.bool)
+        for xy, ph in placed:
+            gap = (cand - xy[:, None, :]).abs().amax(dim=-1)  # Chebyshev distance between square centres
+            ok &= gap >= h + ph + margin
+        if not ok.any(dim=1).all():
+            bad = int((~ok.any(dim=1)).nonzero()[0])
+            raise PlacementError(
+                f"could not place object {j} (half size {h} m) without overlap in env {bad} after {tries} tries"
+            )
+        first = ok.float().argmax(dim=1)
+        xy = cand[torch.arange(b), first]
+        placed.append((xy, h))
+        out.append(xy)
+    return torch.stack(out, dim=1)
+
+
+# --------------------------------------------------------------------------- cameras
+@dataclass(frozen=True)
+class CameraSpec:
+    """A static camera given, as in the paper, by a position, a look-at point and an up vector."""
+
+    eye: tuple[float, float, float]
+    target: tuple[float, float, float]
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    fov: float = 1.0
+
+
+CAMERA_SPECS: dict[str, CameraSpec] = {
+    "shoulder": CameraSpec(eye=(0.0, 0.3, 1.25), target=(0.5, 0.0, 0.1)),
+    "left": CameraSpec(eye=(0.4, 0.9, 0.65), target=(0.5, 0.0, 0.1)),
+    "right": CameraSpec(eye=(0.4, -0.9, 0.65), target=(0.5, 0.0, 0.1)),
+}
+UNIFORM_HALF_WIDTH_PER_STD = math.sqrt(3.0)
+"""A uniform distribution U(-a, a) has standard deviation a / sqrt(3)."""
+
+
+def camera_param_noise(b: int, n_cams: int, std: float) -> torch.Tensor:
+    """(b, n_cams, 9) uniform noise of standard deviation ``std`` for eye, target and up of each camera."""
+    a = std * UNIFORM_HALF_WIDTH_PER_STD
+    return (torch.rand(b, n_cams, 9) * 2 - 1) * a
+
+
+def look_at_pose(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor) -> Pose:
+    """Batched SAPIEN camera pose (x forward, y left, z up) from (b, 3) eye, target and up vectors."""
+    fwd = torch.nn.functional.normalize(target - eye, dim=-1)
+    left = torch.nn.functional.normalize(torch.cross(up, fwd, dim=-1), dim=-1)
+    upv = torch.cross(fwd, left, dim=-1)
+    rot = torch.stack([fwd, left, upv], dim=-1)
+    return Pose.create_from_pq(p=eye, q=matrix_to_quaternion(rot))
+
+
+def build_camera_mount(scene, name: str) -> Actor:
+    """A shapeless kinematic actor that a camera rides on; moved each episode to the noisy camera pose."""
+    b = scene.create_actor_builder()
+    b.initial_pose = sapien.Pose()
+    return b.build_kinematic(name=f"{name}_camera_mount")
+
+
+def nominal_camera_params(names) -> np.ndarray:
+    """(n, 9) eye, target, up of the named cameras."""
+    return np.array(
+        [[*CAMERA_SPECS[n].eye, *CAMERA_SPECS[n].target, *CAMERA_SPECS[n].up] for n in names],
+        dtype=np.float32,
+    )

@@ -1,0 +1,316 @@
+"""The multi-view bin scene every task shares, and the paper's observation/action/reward interface.
+
+Tasks subclass :class:`MVBinEnv` and add their objects (``_load_task``), their randomisation
+(``_initialize_task``) and their success test (``evaluate``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import sapien
+import torch
+from gymnasium import spaces
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import common
+from mani_skill.utils.structs.actor import Actor
+from mani_skill.utils.structs.pose import Pose
+from mani_skill.utils.structs.types import SimConfig
+
+from .. import interface as itf
+from .. import scene as sc
+from ..robots.kuka import KukaIiwa14Gripper
+
+VISUAL_OBS_MODES = ("rgb+depth", "rgbd", "rgb")
+
+
+class MVBinEnv(BaseEnv):
+    """Kuka-like arm, two bins, three uncalibrated cameras (see the package README for the layout).
+
+    Options (keyword arguments of ``gym.make``):
+
+    - ``cameras``: which of ``shoulder``, ``left``, ``right`` to render, in that order by default;
+    - ``camera_noise``: standard deviation of the uniform noise added each episode to each camera's
+      position, look-at point and up vector (nine numbers per camera); default 0.01 as in the paper;
+    - ``bin_noise``: scale of the bin position noise (1.0 = the paper's ±0.025, ±0.05, ±0.05 m);
+    - ``resolution``: camera width = height in pixels (default 64);
+    - ``paper_action``: use the paper's action (see :mod:`mv_maniskill.interface`); default True, needs
+      ``control_mode="pd_ee_delta_pos"``; with False the robot controller's own action is used;
+    - ``step_penalty`` (default 0.05) and ``max_step`` (metres per unit of displacement action, 0.03).
+    """
+
+    SUPPORTED_ROBOTS = ["kuka_iiwa14_gripper"]
+    SUPPORTED_OBS_MODES = ("rgb+depth", "rgb", "rgbd", "state", "state_dict", "none")
+    SUPPORTED_REWARD_MODES = ("sparse", "none")
+    agent: KukaIiwa14Gripper
+
+    def __init__(
+        self,
+        *args,
+        robot_uids: str = "kuka_iiwa14_gripper",
+        cameras: tuple[str, ...] | list[str] = itf.CAMERAS,
+        camera_noise: float = 0.01,
+        bin_noise: float = 1.0,
+        resolution: int = 64,
+        paper_action: bool = True,
+        step_penalty: float = itf.DEFAULT_STEP_PENALTY,
+        max_step: float = itf.DEFAULT_MAX_STEP,
+        control_mode: str | None = "pd_ee_delta_pos",
+        **kwargs,
+    ):
+        if isinstance(cameras, str):
+            cameras = [c for c in cameras.split(",") if c]
+        itf.camera_indices(list(cameras))  # validates names
+        self.cameras = tuple(cameras)
+        for name, v in (
+            ("camera_noise", camera_noise),
+            ("bin_noise", bin_noise),
+            ("step_penalty", step_penalty),
+        ):
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if not np.isfinite(max_step) or max_step <= 0 or max_step > 0.1:
+            raise ValueError(f"max_step must be in (0, 0.1] metres, got {max_step!r}")
+        if not isinstance(resolution, (int, np.integer)) or not 8 <= resolution <= 1024:
+            raise ValueError(f"resolution must be an integer from 8 to 1024 pixels, got {resolution!r}")
+        if paper_action and control_mode != "pd_ee_delta_pos":
+            raise ValueError(
+                f"the paper's action needs control_mode='pd_ee_delta_pos', got {control_mode!r}; pass paper_action=False for other modes"
+            )
+        self.camera_noise = float(camera_noise)
+        self.bin_noise = float(bin_noise)
+        self.resolution = int(resolution)
+        self.paper_action = bool(paper_action)
+        self.step_penalty = float(step_penalty)
+        self.max_step = float(max_step)
+        self._paper_gripper_closed = None
+        self._terminate_cmd = None
+        super().__init__(*args, robot_uids=robot_uids, control_mode=control_mode, **kwargs)
+        if self.paper_action:
+            self.single_action_space = spaces.Box(
+                np.array(itf.ACTION_LOW, np.float32), np.array(itf.ACTION_HIGH, np.float32), dtype=np.float32
+            )
+            self._orig_single_action_space = self.single_action_space
+            self.action_space = (
+                self.single_action_space
+                if self.num_envs == 1
+                else spaces.Box(
+                    np.tile(self.single_action_space.low, (self.num_envs, 1)),
+                    np.tile(self.single_action_space.high, (self.num_envs, 1)),
+                    dtype=np.float32,
+                )
+            )
+
+    # ------------------------------------------------------------------ configuration
+    @property
+    def _default_sim_config(self):
+        return SimConfig(sim_freq=100, control_freq=10)
+
+    @property
+    def _default_sensor_configs(self):
+        r = self.resolution
+        return [
+            CameraConfig(
+                uid=name,
+                pose=sapien.Pose(),
+                width=r,
+                height=r,
+                fov=sc.CAMERA_SPECS[name].fov,
+                near=0.05,
+                far=3.0,
+                mount=self.camera_mounts[name],
+                shader_pack="minimal",
+            )
+            for name in self.cameras
+        ]
+
+    @property
+    def _default_human_render_camera_configs(self):
+        from mani_skill.utils import sapien_utils
+
+        pose = sapien_utils.look_at([1.3, 0.0, 0.9], [0.45, 0.0, 0.1])
+        return CameraConfig("overview", pose, 256, 256, 1.0, 0.05, 5.0, shader_pack="minimal")
+
+    # ------------------------------------------------------------------ building
+    def _load_agent(self, options: dict):
+        super()._load_agent(options, sapien.Pose())
+
+    def _load_scene(self, options: dict):
+        self.floor = sc.build_floor(self.scene)
+        self.bins = {name: sc.build_bin(self.scene, name) for name in ("left", "right")}
+        self.camera_mounts = {name: sc.build_camera_mount(self.scene, name) for name in self.cameras}
+        self._nominal_cameras = torch.tensor(sc.nominal_camera_params(self.cameras), device=self.device)
+        self._load_task(options)
+
+    def _load_task(self, options: dict) -> None:
+        """Build the task's own objects."""
+
+    def build_blocks(self, prefix: str, count: int, half: float, colors=sc.BLOCK_COLORS) -> list[Actor]:
+        """``count`` cubes whose colour is drawn from ``colors`` per sub-scene (and per episode on CPU)."""
+        blocks = []
+        for k in range(count):
+            parts = []
+            for i in range(self.num_envs):
+                c = colors[int(self._batched_episode_rng[i].randint(len(colors)))]
+                parts.append(sc.build_block(self.scene, f"{prefix}{k}-{i}", half, c, index=k, scene_idxs=[i]))
+            blocks.append(Actor.merge(parts, name=f"{prefix}{k}"))
+        self._recolorable = getattr(self, "_recolorable", []) + [(b, colors) for b in blocks]
+        return blocks
+
+    # ------------------------------------------------------------------ episodes
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        with torch.device(self.device):
+            b = len(env_idx)
+            qpos = torch.tensor(self.agent.keyframes["home"].qpos, dtype=torch.float32)
+            self.agent.robot.set_qpos(qpos.expand(b, -1))
+            self.agent.robot.set_pose(Pose.create_from_pq(p=torch.zeros(b, 3)))
+            # bins: uniform position noise per env
+            if not hasattr(self, "bin_poses"):
+                self.bin_poses = {n: torch.zeros(self.num_envs, 3) for n in self.bins}
+            for name, actor in self.bins.items():
+                p = torch.tensor(sc.BIN_CENTERS[name]) + sc.sample_bin_offsets(b, self.bin_noise)
+                self.bin_poses[name][env_idx] = p
+                actor.set_pose(Pose.create_from_pq(p=p))
+            # cameras: uniform noise (std camera_noise) on eye, target and up
+            if not hasattr(self, "camera_params"):
+                self.camera_params = self._nominal_cameras.expand(self.num_envs, -1, -1).clone()
+            params = self._nominal_cameras[None] + sc.camera_param_noise(
+                b, len(self.cameras), self.camera_noise
+            )
+            self.camera_params[env_idx] = params
+            for k, name in enumerate(self.cameras):
+                self.camera_mounts[name].set_pose(
+                    sc.look_at_pose(params[:, k, 0:3], params[:, k, 3:6], params[:, k, 6:9])
+                )
+            if self._paper_gripper_closed is None:
+                self._paper_gripper_closed = torch.zeros(self.num_envs, dtype=torch.bool)
+                self._terminate_cmd = torch.zeros(self.num_envs, dtype=torch.bool)
+            self._paper_gripper_closed[env_idx] = False
+            self._terminate_cmd[env_idx] = False
+            if not self.gpu_sim_enabled:
+                for actor, colors in getattr(self, "_recolorable", []):
+                    pick = torch.randint(len(colors), (self.num_envs,))
+                    sc.set_actor_color(actor, torch.tensor(colors)[pick])
+            self._initialize_task(env_idx, options)
+
+    def _initialize_task(self, env_idx: torch.Tensor, options: dict) -> None:
+        """Place the task's objects (runs under ``torch.device(self.device)``)."""
+
+    # ------------------------------------------------------------------ helpers for tasks
+    def bin_xy(self, name: str, env_idx: torch.Tensor) -> torch.Tensor:
+        return self.bin_poses[name][env_idx, :2]
+
+    def bin_floor_z(self, name: str, env_idx: torch.Tensor) -> torch.Tensor:
+        return self.bin_poses[name][env_idx, 2]
+
+    def in_bin(self, pos: torch.Tensor, name: str, margin: float = 0.0) -> torch.Tensor:
+        """(N,) or (N, K) bool: ``pos`` (N, 3) or (N, K, 3) lies inside the named bin's walls, above its floor."""
+        centre = self.bin_poses[name]
+        if pos.ndim == 3:
+            centre = centre[:, None, :]
+        d = pos - centre
+        inside = (d[..., :2].abs() <= sc.BIN_INNER / 2 - margin).all(dim=-1)
+        return inside & (d[..., 2] > -0.005) & (d[..., 2] < sc.BIN_WALL_HEIGHT + 0.3)
+
+    def stacked_in_bin(self, blocks: list[Actor], half: float, name: str = "left") -> torch.Tensor:
+        """(N,) bool: two of ``blocks`` are in bin ``name``, one resting on its floor and one on top of it,
+        the top one released (not held by the gripper) and at rest."""
+        p = torch.stack([blk.pose.p for blk in blocks], dim=1)  # (N, K, 3)
+        inside = self.in_bin(p, name)
+        floor = self.bin_poses[name][:, None, 2]
+        on_floor = (p[..., 2] - floor - half).abs() < 0.01
+        d = p[:, None, :, :] - p[:, :, None, :]  # d[n, i, j] = p_j - p_i
+        above = ((d[..., 2] - 2 * half).abs() < 0.012) & (d[..., :2].abs().amax(dim=-1) < half)
+        free = torch.stack(
+            [~self.agent.is_grasping(blk) & blk.is_static(lin_thresh=0.05, ang_thresh=1.0) for blk in blocks],
+            dim=1,
+        )
+        pair = above & (inside & on_floor)[:, :, None] & (inside & free)[:, None, :]
+        return pair.flatten(1).any(dim=1)
+
+    # ------------------------------------------------------------------ observation
+    def gripper_closed(self) -> torch.Tensor:
+        """(N,) bool: the gripper is commanded closed."""
+        if self.paper_action and self._paper_gripper_closed is not None:
+            return self._paper_gripper_closed.clone()
+        return self.agent.gripper_closed()
+
+    def _get_obs_agent(self):
+        return dict(gripper=self.gripper_closed().float()[:, None])
+
+    def _get_obs_extra(self, info: dict):
+        if self.obs_mode in ("state", "state_dict"):
+            return self._privileged_state()
+        return dict()
+
+    def _privileged_state(self) -> dict[str, torch.Tensor]:
+        """Object poses for state observations (never part of the image observations)."""
+        return dict(tcp_pos=self.agent.tcp_pos)
+
+    def get_obs(self, info: dict | None = None, unflattened: bool = False):
+        if self.obs_mode not in VISUAL_OBS_MODES:
+            return super().get_obs(info, unflattened)
+        data = self._get_obs_sensor_data()
+        obs = dict(
+            rgb=torch.stack([data[c]["rgb"] for c in self.cameras], dim=1),
+            gripper=self.gripper_closed().float()[:, None],
+        )
+        if self.obs_mode_struct.visual.depth:
+            obs["depth"] = (
+                torch.stack([data[c]["depth"] for c in self.cameras], dim=1).clamp(min=0).to(torch.uint16)
+            )
+        return obs
+
+    # ------------------------------------------------------------------ action, reward, termination
+    def _paper_to_controller(self, action) -> torch.Tensor:
+        a = common.to_tensor(action, device=self.device).float()
+        if a.ndim == 1:
+            a = a[None]
+        if a.shape[-1] != itf.ACTION_DIM:
+            raise ValueError(
+                f"action must have {itf.ACTION_DIM} entries [dx, dy, dz, open, close, terminate], got shape {tuple(a.shape)}"
+            )
+        if not torch.isfinite(a).all():
+            raise ValueError(
+                "action contains NaN or inf; every entry of [dx, dy, dz, open, close, terminate] must be finite"
+            )
+        low = torch.tensor(itf.ACTION_LOW, device=self.device)
+        high = torch.tensor(itf.ACTION_HIGH, device=self.device)
+        a = torch.maximum(torch.minimum(a, high), low)
+        opn, cls, term = a[:, itf.OPEN] > 0.5, a[:, itf.CLOSE] > 0.5, a[:, itf.TERMINATE] > 0.5
+        closed = self._paper_gripper_closed
+        closed = torch.where(cls & ~opn, torch.ones_like(closed), closed)
+        closed = torch.where(opn & ~cls, torch.zeros_like(closed), closed)
+        self._paper_gripper_closed = closed
+        self._terminate_cmd = term
+        delta = a[:, :3] * self.max_step * (~term).float()[:, None]
+        grip = torch.where(closed, -1.0, 1.0)[:, None]
+        return torch.cat([delta, grip], dim=1)
+
+    @property
+    def max_episode_steps(self) -> int | None:
+        spec = getattr(self, "spec", None)
+        return getattr(spec, "max_episode_steps", None)
+
+    def episode_ends(self) -> torch.Tensor:
+        """(N,) bool: this step ends the episode (terminate command or time limit)."""
+        end = (
+            self._terminate_cmd.clone()
+            if self.paper_action
+            else torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        )
+        if self.max_episode_steps is not None:
+            end |= self.elapsed_steps >= self.max_episode_steps
+        return end
+
+    def compute_sparse_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return info["success"].float() * self.episode_ends().float() - self.step_penalty
+
+    def step(self, action):
+        if self.paper_action and action is not None:
+            action = self._paper_to_controller(action)
+        obs, reward, _, truncated, info = super().step(action)
+        terminated = self._terminate_cmd.clone() if self.paper_action else torch.zeros_like(truncated)
+        return obs, reward, terminated, truncated, info

@@ -1,0 +1,62 @@
+"""Stacking I."""
+
+from __future__ import annotations
+
+import torch
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs.pose import Pose
+
+from ..scene import place_in_bin
+from .base import MVBinEnv
+
+HALF = 0.025
+
+
+@register_env("MVStackLarge-v1", max_episode_steps=50)
+class MVStackLargeEnv(MVBinEnv):
+    """**Task:** Stacking I. Pick the block from the right bin and stack it on the block in the left bin.
+
+    **Randomisation (every episode):**
+
+    - one 5 cm block, blue or orange, at a uniformly random position in the right bin; one 5 cm block,
+      blue or orange, at a uniformly random position in the left bin; blocks axis-aligned, never
+      closer than 3 cm to a wall (room for the open fingers);
+    - bin positions: uniform noise of ±0.025, ±0.05, ±0.05 m in x, y, z;
+    - each camera's position, look-at point and up vector: uniform noise of std ``camera_noise``.
+
+    **Success** (judged at the end of the episode, on the terminate command or at the time limit):
+    two blocks are in the left bin, one resting on the bin floor and the other on top of it (its
+    centre within the lower block's footprint, 5 cm higher to within 1.2 cm), released and at rest.
+    """
+
+    block_half = HALF
+
+    def _load_task(self, options: dict) -> None:
+        self.right_block, self.left_block = self.build_blocks("block", 2, HALF)
+        self.blocks = [self.right_block, self.left_block]
+
+    def _initialize_task(self, env_idx: torch.Tensor, options: dict) -> None:
+        b = len(env_idx)
+        for actor, bin_name in ((self.right_block, "right"), (self.left_block, "left")):
+            xy = place_in_bin(self.bin_xy(bin_name, env_idx), [HALF])[:, 0]
+            z = self.bin_floor_z(bin_name, env_idx)[:, None] + HALF
+            actor.set_pose(
+                Pose.create_from_pq(p=torch.cat([xy, z], dim=1), q=torch.tensor([1.0, 0, 0, 0]).expand(b, 4))
+            )
+
+    def evaluate(self) -> dict:
+        stacked = self.stacked_in_bin(self.blocks, HALF, "left")
+        return dict(success=stacked, right_block_in_left_bin=self.in_bin(self.right_block.pose.p, "left"))
+
+    def oracle_targets(self):
+        """Privileged (pick, place) tool positions for the scripted policies: the right block, and the spot 5 cm above the left block."""
+        place = self.left_block.pose.p.clone()
+        place[:, 2] += 2 * HALF
+        return self.right_block.pose.p, place
+
+    def _privileged_state(self):
+        return dict(
+            tcp_pos=self.agent.tcp_pos,
+            right_block_pos=self.right_block.pose.p,
+            left_block_pos=self.left_block.pose.p,
+        )
