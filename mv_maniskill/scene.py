@@ -40,7 +40,7 @@ def build_floor(scene) -> Actor:
     b.add_plane_collision(pose=sapien.Pose(q=[0.7071068, 0, -0.7071068, 0]))
     b.add_box_visual(
         pose=sapien.Pose(p=[0.3, 0, -0.005]),
-        half_size=[1.5, 1.5, 0.005],
+        half_size=[4.0, 4.0, 0.005],
         material=sapien.render.RenderMaterial(base_color=FLOOR_COLOR),
     )
     b.initial_pose = sapien.Pose()

@@ -6,12 +6,14 @@ Tasks subclass :class:`MVBinEnv` and add their objects (``_load_task``), their r
 
 from __future__ import annotations
 
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 import sapien
 import torch
 from gymnasium import spaces
+from gymnasium.utils import seeding
 from mani_skill.envs.sapien_env import BaseEnv
 from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import common
@@ -58,6 +60,7 @@ class MVBinEnv(BaseEnv):
         step_penalty: float = itf.DEFAULT_STEP_PENALTY,
         max_step: float = itf.DEFAULT_MAX_STEP,
         control_mode: str | None = "pd_ee_delta_pos",
+        enhanced_determinism: bool = True,
         **kwargs,
     ):
         if isinstance(cameras, str):
@@ -87,7 +90,15 @@ class MVBinEnv(BaseEnv):
         self.max_step = float(max_step)
         self._paper_gripper_closed = None
         self._terminate_cmd = None
-        super().__init__(*args, robot_uids=robot_uids, control_mode=control_mode, **kwargs)
+        # enhanced determinism: an unseeded reset after a seeded one draws its episode seed from the
+        # seeded main RNG, so reset(seed=s); reset() is reproducible (Gymnasium's contract)
+        super().__init__(
+            *args,
+            robot_uids=robot_uids,
+            control_mode=control_mode,
+            enhanced_determinism=enhanced_determinism,
+            **kwargs,
+        )
         if self.paper_action:
             self.single_action_space = spaces.Box(
                 np.array(itf.ACTION_LOW, np.float32), np.array(itf.ACTION_HIGH, np.float32), dtype=np.float32
@@ -160,6 +171,12 @@ class MVBinEnv(BaseEnv):
         return blocks
 
     # ------------------------------------------------------------------ episodes
+    def reset(self, seed=None, options=None):
+        if isinstance(seed, (int, np.integer)):
+            # Gymnasium's own generator, seeded as gym.Env.reset would (ManiSkill keeps its own RNGs)
+            self._np_random, self._np_random_seed = seeding.np_random(int(seed))
+        return super().reset(seed=seed, options=options)
+
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             b = len(env_idx)
@@ -248,6 +265,19 @@ class MVBinEnv(BaseEnv):
     def _privileged_state(self) -> dict[str, torch.Tensor]:
         """Object poses for state observations (never part of the image observations)."""
         return dict(tcp_pos=self.agent.tcp_pos)
+
+    @cached_property
+    def single_observation_space(self) -> spaces.Space:
+        if self.obs_mode not in VISUAL_OBS_MODES:
+            return super().single_observation_space
+        v, r = len(self.cameras), self.resolution
+        d = dict(
+            rgb=spaces.Box(0, 255, (v, r, r, 3), np.uint8),
+            gripper=spaces.Box(0.0, 1.0, (1,), np.float32),
+        )
+        if self.obs_mode_struct.visual.depth:
+            d["depth"] = spaces.Box(0, np.iinfo(np.uint16).max, (v, r, r, 1), np.uint16)
+        return spaces.Dict(d)
 
     def get_obs(self, info: dict | None = None, unflattened: bool = False):
         if self.obs_mode not in VISUAL_OBS_MODES:

@@ -1,0 +1,72 @@
+"""Making the tasks: one CPU env (numpy, unbatched, Gymnasium API) or a vector of them.
+
+- ``make_env(task, ...)``: one CPU-simulated env wrapped in ManiSkill's ``CPUGymWrapper``, so it
+  speaks plain Gymnasium (numpy arrays, no env dimension). Gymnasium's ``check_env`` passes on it.
+- ``make_vec_env(task, num_envs, backend="cpu")``: ``gymnasium.vector.AsyncVectorEnv`` over CPU worker
+  processes (ManiSkill's CPU backend holds one env per process); ``backend="gpu"`` instead builds
+  ``num_envs`` envs in one process on PhysX GPU simulation with batched rendering, wrapped in
+  ``ManiSkillVectorEnv`` (torch tensors on the GPU).
+"""
+
+from __future__ import annotations
+
+import os
+from functools import partial
+from typing import Any
+
+import gymnasium as gym
+
+from .tasks import TASKS
+
+BACKENDS = ("cpu", "gpu")
+
+
+def check_task(task: str) -> str:
+    if task not in TASKS:
+        raise ValueError(f"unknown task {task!r}; valid tasks are {', '.join(TASKS)}")
+    return task
+
+
+def _cuda_available() -> bool:
+    import torch
+
+    return torch.cuda.is_available()
+
+
+def make_env(task: str, *, single_thread: bool = False, **env_kwargs: Any) -> gym.Env:
+    """One CPU env with numpy observations and no env dimension (see :mod:`mv_maniskill.interface`)."""
+    import torch
+    from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
+
+    import mv_maniskill  # noqa: F401  (registers the tasks in worker processes)
+
+    check_task(task)
+    if single_thread:
+        torch.set_num_threads(1)
+    env_kwargs.setdefault("render_backend", "gpu" if _cuda_available() else "cpu")
+    env = gym.make(task, num_envs=1, sim_backend="physx_cpu", **env_kwargs)
+    return CPUGymWrapper(env)
+
+
+def make_vec_env(task: str, num_envs: int, backend: str = "cpu", **env_kwargs: Any):
+    """``num_envs`` copies of ``task``: worker processes on CPU, or one batched GPU simulation."""
+    check_task(task)
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; valid backends are {', '.join(BACKENDS)}")
+    if not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+    if backend == "gpu":
+        if not _cuda_available():
+            raise RuntimeError("backend 'gpu' needs a CUDA device and none was found; use backend 'cpu'")
+        from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
+
+        import mv_maniskill  # noqa: F401
+
+        env = gym.make(task, num_envs=num_envs, sim_backend="physx_cuda", **env_kwargs)
+        return ManiSkillVectorEnv(env, num_envs, auto_reset=True, ignore_terminations=False)
+    # lavapipe renders each camera on one thread; more threads per worker only contend for 2 cores
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    fns = [partial(make_env, task, single_thread=True, **env_kwargs) for _ in range(num_envs)]
+    if num_envs == 1:
+        return gym.vector.SyncVectorEnv(fns)
+    return gym.vector.AsyncVectorEnv(fns, context="forkserver")
