@@ -5,6 +5,6 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export LP_NUM_THREADS="${LP_NUM_THREADS:-1}"
-.venv/bin/ruff check mv_maniskill tests benchmarks scripts
-.venv/bin/ruff format --check mv_maniskill tests benchmarks scripts
+.venv/bin/ruff check mv_maniskill tests scripts
+.venv/bin/ruff format --check mv_maniskill tests scripts
 .venv/bin/python -m pytest -q "$@"

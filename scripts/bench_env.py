@@ -3,7 +3,7 @@
 Prints a table of steps/s (zero-displacement actions, auto-reset off; resets excluded). Run on an
 otherwise idle machine:
 
-    .venv/bin/python benchmarks/bench_env.py --steps 300
+    .venv/bin/python scripts/bench_env.py --steps 300
 """
 
 from __future__ import annotations
