@@ -33,6 +33,20 @@ def _cuda_available() -> bool:
     return torch.cuda.is_available()
 
 
+def sync_time_limit(env: gym.Env) -> gym.Env:
+    """Tell the task the time limit its ManiSkill TimeLimitWrapper enforces (it pays the success reward
+    on the last step, so it must know which step is last, also when ``max_episode_steps`` is overridden)."""
+    from mani_skill.utils.registration import TimeLimitWrapper
+
+    e = env
+    while isinstance(e, gym.Wrapper):
+        if isinstance(e, TimeLimitWrapper):
+            env.unwrapped.time_limit = e._max_episode_steps
+            break
+        e = e.env
+    return env
+
+
 def make_env(task: str, *, single_thread: bool = False, **env_kwargs: Any) -> gym.Env:
     """One CPU env with numpy observations and no env dimension (see :mod:`mv_maniskill.interface`)."""
     import torch
@@ -45,7 +59,7 @@ def make_env(task: str, *, single_thread: bool = False, **env_kwargs: Any) -> gy
         torch.set_num_threads(1)
     env_kwargs.setdefault("render_backend", "gpu" if _cuda_available() else "cpu")
     env = gym.make(task, num_envs=1, sim_backend="physx_cpu", **env_kwargs)
-    return CPUGymWrapper(env)
+    return CPUGymWrapper(sync_time_limit(env))
 
 
 def make_vec_env(task: str, num_envs: int, backend: str = "cpu", **env_kwargs: Any):
@@ -62,7 +76,7 @@ def make_vec_env(task: str, num_envs: int, backend: str = "cpu", **env_kwargs: A
 
         import mv_maniskill  # noqa: F401
 
-        env = gym.make(task, num_envs=num_envs, sim_backend="physx_cuda", **env_kwargs)
+        env = sync_time_limit(gym.make(task, num_envs=num_envs, sim_backend="physx_cuda", **env_kwargs))
         return ManiSkillVectorEnv(env, num_envs, auto_reset=True, ignore_terminations=False)
     # lavapipe renders each camera on one thread; more threads per worker only contend for 2 cores
     os.environ.setdefault("LP_NUM_THREADS", "1")

@@ -206,6 +206,23 @@ def test_reward_and_termination():
     env.close()
 
 
+@pytest.mark.parametrize("limit", [None, 12])
+def test_success_at_the_time_limit_pays_the_reward(limit):
+    kw = {} if limit is None else dict(max_episode_steps=limit)
+    env = make_env(TASK, obs_mode="state", **kw)
+    env.reset(seed=2)
+    u = env.unwrapped
+    base_l = u.bin_poses["left"][0].numpy() + [0, 0, HALF]
+    _place(env, base_l, base_l + [0, 0, 2 * HALF])
+    steps = limit or 50
+    for t in range(steps):
+        _, r, te, tr, info = env.step(np.zeros(6, np.float32))
+        assert info["success"] and not te
+        assert tr == (t == steps - 1)
+        assert r == pytest.approx((1.0 if tr else 0.0) - 0.05)
+    env.close()
+
+
 def test_nan_action_is_rejected(state_env):
     state_env.reset(seed=0)
     with pytest.raises(ValueError, match="NaN"):

@@ -231,6 +231,13 @@ class MVBinEnv(BaseEnv):
         inside = (d[..., :2].abs() <= sc.BIN_INNER / 2 - margin).all(dim=-1)
         return inside & (d[..., 2] > -0.005) & (d[..., 2] < sc.BIN_WALL_HEIGHT + 0.3)
 
+    def released_and_still(self, blocks: list[Actor]) -> torch.Tensor:
+        """(N, K) bool: each block is not held by the gripper and is at rest (a placed block has settled)."""
+        return torch.stack(
+            [~self.agent.is_grasping(blk) & blk.is_static(lin_thresh=0.05, ang_thresh=1.0) for blk in blocks],
+            dim=1,
+        )
+
     def stacked_in_bin(self, blocks: list[Actor], half: float, name: str = "left") -> torch.Tensor:
         """(N,) bool: two of ``blocks`` are in bin ``name``, one resting on its floor and one on top of it,
         the top one released (not held by the gripper) and at rest."""
@@ -240,10 +247,7 @@ class MVBinEnv(BaseEnv):
         on_floor = (p[..., 2] - floor - half).abs() < 0.01
         d = p[:, None, :, :] - p[:, :, None, :]  # d[n, i, j] = p_j - p_i
         above = ((d[..., 2] - 2 * half).abs() < 0.012) & (d[..., :2].abs().amax(dim=-1) < half)
-        free = torch.stack(
-            [~self.agent.is_grasping(blk) & blk.is_static(lin_thresh=0.05, ang_thresh=1.0) for blk in blocks],
-            dim=1,
-        )
+        free = self.released_and_still(blocks)
         pair = above & (inside & on_floor)[:, :, None] & (inside & free)[:, None, :]
         return pair.flatten(1).any(dim=1)
 
@@ -319,10 +323,19 @@ class MVBinEnv(BaseEnv):
         grip = torch.where(closed, -1.0, 1.0)[:, None]
         return torch.cat([delta, grip], dim=1)
 
+    time_limit: int | None = None
+    """Steps after which the time limit truncates the episode. ManiSkill's TimeLimitWrapper, not the env,
+    holds the limit, so ``mv_maniskill.envs`` copies it here; unset, the registered default is used."""
+
     @property
     def max_episode_steps(self) -> int | None:
+        if self.time_limit is not None:
+            return self.time_limit
+        from mani_skill.utils.registration import REGISTERED_ENVS
+
         spec = getattr(self, "spec", None)
-        return getattr(spec, "max_episode_steps", None)
+        reg = REGISTERED_ENVS.get(getattr(spec, "id", None))
+        return reg.max_episode_steps if reg is not None else None
 
     def episode_ends(self) -> torch.Tensor:
         """(N,) bool: this step ends the episode (terminate command or time limit)."""
