@@ -17,6 +17,8 @@ from mani_skill.utils.geometry.rotation_conversions import matrix_to_quaternion
 from mani_skill.utils.structs.actor import Actor
 from mani_skill.utils.structs.pose import Pose
 
+from .robots.kuka_urdf import FINGER_SIZE, FINGER_TRAVEL
+
 # --------------------------------------------------------------------------- bins
 BIN_CENTERS = {"left": (0.5, 0.2, 0.10), "right": (0.5, -0.2, 0.10)}
 """Nominal centre of each bin's floor top surface (x, y, z) in metres."""
@@ -142,6 +144,46 @@ def place_in_bin(
         placed.append((xy, h))
         out.append(xy)
     return torch.stack(out, dim=1)
+
+
+# --------------------------------------------------------------------------- layouts that a gripper can work
+PLACEMENT_ATTEMPTS = 5
+"""Fresh layouts tried before :class:`~mv_maniskill.scene.PlacementError` is passed on."""
+
+FINGER_REACH = FINGER_TRAVEL + FINGER_SIZE[1]
+"""Distance (m) from the tool centre to the outer face of an open finger, along the closing axis (y)."""
+FINGER_HALF_WIDTH = FINGER_SIZE[0] / 2
+"""Half width (m) of a finger along x."""
+
+
+def place_with_retries(bin_xy: torch.Tensor, half_sizes: list[float], **kwargs) -> torch.Tensor:
+    """:func:`~mv_maniskill.scene.place_in_bin`, with up to ``PLACEMENT_ATTEMPTS`` fresh layouts when one jams."""
+    for attempt in range(PLACEMENT_ATTEMPTS):
+        try:
+            return place_in_bin(bin_xy, half_sizes, **kwargs)
+        except PlacementError as err:
+            if attempt == PLACEMENT_ATTEMPTS - 1:
+                raise PlacementError(f"{err} (and in {PLACEMENT_ATTEMPTS - 1} fresh layouts before)") from err
+    raise AssertionError("unreachable")
+
+
+def grasp_room(pos: torch.Tensor, half: float, safety: float = 0.004) -> torch.Tensor:
+    """(N, K) free space (m) along y beside each of K cubes at ``pos`` (N, K, 3), seen from its centre.
+
+    For cube ``i`` it is the smallest distance from its centre to the near face of a neighbour that
+    overlaps a finger in x (``|dx| < half + FINGER_HALF_WIDTH + safety``); cubes with no such
+    neighbour get ``inf``. A top-down grasp does not touch a neighbour when it exceeds ``FINGER_REACH``.
+    """
+    d = pos[:, None, :, :] - pos[:, :, None, :]  # d[n, i, j] = p_j - p_i
+    overlap_x = d[..., 0].abs() < half + FINGER_HALF_WIDTH + safety
+    eye = torch.eye(pos.shape[1], dtype=torch.bool, device=pos.device)
+    free_y = torch.where(overlap_x & ~eye, d[..., 1].abs() - half, torch.full_like(d[..., 1], float("inf")))
+    return free_y.amin(dim=-1)
+
+
+def freest_block(pos: torch.Tensor, half: float) -> torch.Tensor:
+    """(N,) index of the cube in ``pos`` (N, K, 3) with the most room for the open fingers along y."""
+    return grasp_room(pos, half).argmax(dim=1)
 
 
 # --------------------------------------------------------------------------- cameras

@@ -48,11 +48,15 @@ class MVStackLargeEnv(MVBinEnv):
         stacked = self.stacked_in_bin(self.blocks, HALF, "left")
         return dict(success=stacked, right_block_in_left_bin=self.in_bin(self.right_block.pose.p, "left"))
 
+    def oracle_held(self) -> torch.Tensor:
+        """(N, 3) position of the block the oracle moves."""
+        return self.right_block.pose.p
+
     def oracle_targets(self):
         """Privileged (pick, place) tool positions for the scripted policies: the right block, and the spot 5 cm above the left block."""
         place = self.left_block.pose.p.clone()
         place[:, 2] += 2 * HALF
-        return self.right_block.pose.p, place
+        return self.oracle_held(), place
 
     def _privileged_state(self):
         return dict(

@@ -1,0 +1,149 @@
+"""``mv-collect``: record scripted demonstration episodes of a task into an episode folder.
+
+Every episode is one ``episode_XXXXXX.npz`` in the :mod:`mv_maniskill.data` format (camera images,
+gripper state, actions, rewards, done flags, success), written atomically. Episode ``i`` resets the
+task with seed ``seed + i`` and seeds the demonstrator's errors with it too, so a collection that is
+stopped and started again, or extended with a larger ``--episodes``, holds exactly what one
+uninterrupted run would. A folder written with other settings is refused.
+
+Example::
+
+    mv-collect --task MVInsertion-v1 --episodes 200 --out demos/insertion
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+from mv_maniskill import interface as itf
+from mv_maniskill.scripted import DemoConfig
+
+FORMAT = "mv_maniskill.data/1"
+
+
+@dataclass
+class CollectConfig:
+    """Record scripted demonstrations (camera images and everything a replay buffer needs)."""
+
+    task: str = "MVInsertion-v1"
+    """Task id, one of mv_maniskill.TASKS."""
+    out: Path = Path("demos")
+    """Episode folder; created if missing, resumed (missing episodes written) if it exists."""
+    episodes: int = 100
+    """Number of episodes the folder holds when the command is done; those already there are kept."""
+    policy: Literal["oracle", "demo"] = "demo"
+    """Scripted policy: the privileged oracle, or the oracle with the demonstrator's errors."""
+    noise: DemoConfig = field(default_factory=DemoConfig)
+    """The demonstrator's errors (used by --policy demo)."""
+    seed: int = 0
+    """Base seed: episode i resets with seed + i."""
+    resolution: int = 64
+    """Camera image width = height, in pixels."""
+    cameras: tuple[str, ...] = itf.CAMERAS
+    """Cameras to record, in this order."""
+    depth: bool = True
+    """Record depth images too (obs_mode rgb+depth); with --no-depth only rgb."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def __post_init__(self) -> None:
+        self.obs_mode = "rgb+depth" if self.depth else "rgb"
+
+
+def validate(cfg: CollectConfig) -> None:
+    """Raise ``ValueError`` with a one-line message for settings that cannot work."""
+    from mv_maniskill import TASKS
+
+    if cfg.task not in TASKS:
+        raise ValueError(f"unknown task {cfg.task!r}; tasks are {', '.join(TASKS)}")
+    if cfg.episodes < 0:
+        raise ValueError(f"--episodes must be >= 0, got {cfg.episodes}")
+    if cfg.seed < 0:
+        raise ValueError(f"--seed must be >= 0, got {cfg.seed}")
+    itf.camera_indices(list(cfg.cameras))
+    cfg.noise.check()
+    if not 8 <= cfg.resolution <= 1024:
+        raise ValueError(f"--resolution must be from 8 to 1024 pixels, got {cfg.resolution}")
+
+
+def folder_meta(cfg: CollectConfig, policy, max_episode_steps: int | None) -> dict:
+    """What an episode folder records about how its episodes were made (JSON-normalised)."""
+    from mv_maniskill.scripted import policy_settings
+
+    meta = {
+        "format": FORMAT,
+        "task": cfg.task,
+        "cameras": list(cfg.cameras),
+        "resolution": cfg.resolution,
+        "obs_mode": cfg.obs_mode,
+        "seed": cfg.seed,
+        "max_episode_steps": max_episode_steps,
+        "policy": policy_settings(policy),
+    }
+    return json.loads(json.dumps(meta))
+
+
+def collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None = None) -> dict:
+    """Fill ``cfg.out`` up to ``cfg.episodes`` episodes; returns a summary. ``on_episode(i, arrays)`` is
+    called with each episode as it was written (e.g. to feed a replay buffer while collecting)."""
+    import gymnasium as gym
+    from tqdm import tqdm
+
+    import mv_maniskill  # noqa: F401  (registers the tasks)
+    from mv_maniskill.data import EpisodeDir
+    from mv_maniskill.scripted import make_policy, run_episode
+
+    validate(cfg)
+    policy = make_policy(cfg.task, cfg.policy, 1, noise=cfg.noise, seed=cfg.seed)
+    spec_steps = gym.spec(cfg.task).max_episode_steps
+    folder = EpisodeDir(cfg.out, folder_meta(cfg, policy, spec_steps))
+    have = set(folder.indices())
+    todo = [i for i in range(cfg.episodes) if i not in have]
+    summary = dict(written=0, successes=0, held=len(have), out=str(cfg.out))
+    if not todo:
+        return summary
+    env = gym.make(cfg.task, obs_mode=cfg.obs_mode, cameras=cfg.cameras, resolution=cfg.resolution)
+    try:
+        bar = tqdm(total=cfg.episodes, initial=cfg.episodes - len(todo), disable=not cfg.progress, unit="ep")
+        for i in todo:
+            ep = run_episode(env, policy, cfg.seed + i, record=True)
+            arrays = ep.to_arrays()
+            folder.write(i, arrays)
+            if on_episode is not None:
+                on_episode(i, arrays)
+            summary["written"] += 1
+            summary["successes"] += int(ep.success)
+            summary["held"] += 1
+            bar.update(1)
+            bar.set_postfix(success=f"{summary['successes']}/{summary['written']}")
+        bar.close()
+    finally:
+        env.close()
+    return summary
+
+
+def main(argv: list[str] | None = None) -> None:
+    try:
+        cfg = tyro.cli(CollectConfig, args=argv, description=__doc__.split("\n\n")[0])
+        validate(cfg)
+        s = collect(cfg)
+    except ValueError as err:
+        print(f"mv-collect: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+    except KeyboardInterrupt:
+        print(f"mv-collect: interrupted; every finished episode is in {cfg.out}", file=sys.stderr)
+        raise SystemExit(130) from None
+    print(
+        f"wrote {s['written']} episodes ({s['successes']} successes) to {s['out']}; it holds {s['held']} episodes"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,115 @@
+"""``mv-scripted-eval``: success rate of the scripted policies over seeded episodes (no images).
+
+Episode ``i`` of every task and policy resets with seed ``seed + i`` (the same seeds as
+``mv-collect``), in ``obs_mode="state"``. Prints one table row per task and policy.
+
+Example::
+
+    mv-scripted-eval --episodes 100 --policies oracle demo
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import tyro
+
+from mv_maniskill.scripted import DemoConfig
+
+
+@dataclass
+class ScriptedEvalConfig:
+    """Measure scripted policies' success rates."""
+
+    tasks: tuple[str, ...] = ("MVStackLarge-v1", "MVStackSmall-v1", "MVInsertion-v1")
+    """Task ids to evaluate."""
+    policies: tuple[Literal["oracle", "demo"], ...] = ("oracle", "demo")
+    """Scripted policies to evaluate."""
+    episodes: int = 100
+    """Seeded episodes per task and policy."""
+    seed: int = 0
+    """Base seed: episode i resets with seed + i."""
+    noise: DemoConfig = field(default_factory=DemoConfig)
+    """The demonstrator's errors (for the demo policy)."""
+    progress: bool = True
+    """Show a progress bar per task and policy."""
+
+
+def evaluate(cfg: ScriptedEvalConfig) -> list[dict]:
+    """One row per (task, policy): episodes, successes, success rate, its standard error, mean length, wall time."""
+    import gymnasium as gym
+    from tqdm import tqdm
+
+    import mv_maniskill  # noqa: F401  (registers the tasks)
+    from mv_maniskill.scripted import make_policy, run_episode
+
+    rows = []
+    for task in cfg.tasks:
+        env = gym.make(task, obs_mode="state")
+        try:
+            for kind in cfg.policies:
+                policy = make_policy(task, kind, 1, noise=cfg.noise, seed=cfg.seed)
+                t0, wins, steps = time.perf_counter(), 0, 0
+                for i in tqdm(
+                    range(cfg.episodes), desc=f"{task} {kind}", disable=not cfg.progress, leave=False
+                ):
+                    ep = run_episode(env, policy, cfg.seed + i)
+                    wins += int(ep.success)
+                    steps += len(ep)
+                n = max(cfg.episodes, 1)
+                rate = wins / n
+                rows.append(
+                    dict(
+                        task=task,
+                        policy=kind,
+                        episodes=cfg.episodes,
+                        successes=wins,
+                        success_rate=rate,
+                        stderr=math.sqrt(rate * (1 - rate) / n),
+                        mean_steps=steps / n,
+                        wall_s=time.perf_counter() - t0,
+                    )
+                )
+        finally:
+            env.close()
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    """The rows as a Markdown table."""
+    lines = [
+        "| task | policy | episodes | success | mean steps | wall s |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['task']} | {r['policy']} | {r['episodes']} | {100 * r['success_rate']:.0f} % "
+            f"± {100 * r['stderr']:.0f} ({r['successes']}/{r['episodes']}) | {r['mean_steps']:.1f} | {r['wall_s']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    try:
+        cfg = tyro.cli(ScriptedEvalConfig, args=argv, description=__doc__.split("\n\n")[0])
+        from mv_maniskill import TASKS
+
+        bad = [t for t in cfg.tasks if t not in TASKS]
+        if bad:
+            raise ValueError(f"unknown task {bad[0]!r}; tasks are {', '.join(TASKS)}")
+        cfg.noise.check()
+        if cfg.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, got {cfg.episodes}")
+        rows = evaluate(cfg)
+    except ValueError as err:
+        print(f"mv-scripted-eval: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+    print(format_table(rows))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,192 @@
+"""Insertion."""
+
+from __future__ import annotations
+
+import sapien
+import torch
+from mani_skill.utils.registration import register_env
+from mani_skill.utils.structs.actor import Actor
+from mani_skill.utils.structs.pose import Pose
+
+from .. import scene as sc
+from ..scene import freest_block, place_with_retries
+from .base import MVBinEnv
+
+HALF = 0.025
+"""Half edge of the blocks (5 cm edge)."""
+NUM_BLOCKS = 3
+SLOT = 0.059
+"""Opening of each slot (m): 9 mm of clearance for the 5 cm block."""
+SLOT_WALL = 0.01
+"""Thickness of the fixture walls between and around the slots."""
+SLOT_DEPTH = 0.02
+"""Height of the walls above the slot floor: less than half the block, so a block gripped on its upper
+half goes in without the fingers entering the slot."""
+BASE = 0.01
+"""Thickness of the fixture's base plate (the slot floor is this high above the bin floor)."""
+NUM_SLOTS = 3
+PITCH = SLOT + SLOT_WALL
+"""Distance between neighbouring slot centres (the slots lie in a row along y)."""
+FIXTURE_HALF = (SLOT / 2 + SLOT_WALL, NUM_SLOTS * PITCH / 2 + SLOT_WALL / 2)
+"""Half extents (x, y) of the fixture's footprint: 7.9 cm x 21.7 cm."""
+FIXTURE_WALL_GAP = 0.005
+"""Smallest gap (m) between the fixture and a bin wall at reset."""
+FIXTURE_DENSITY = 3000.0
+"""kg/m^3: about 0.9 kg, 15 times a block, so a dropped block does not shift it but the arm can push it."""
+FIXTURE_FRICTION = 0.8
+GRASP_HEIGHT = 0.015
+"""The oracle grips the blocks this far above their centre: the fingertips (1.5 cm below the tool
+centre) then end 1 cm above the block's mid-height, clear of the slot walls once the block is seated."""
+SEAT_TOL_XY = 0.0045 + 0.002
+"""A seated block's centre lies within the clearance (4.5 mm a side) of the slot centre; 2 mm for tilt."""
+SEAT_TOL_Z = 0.005
+"""A seated block's centre is within this of its height when it rests on the slot floor (a block on
+the slot walls is 2 cm higher)."""
+
+GREY = (0.6, 0.62, 0.65, 1.0)
+GREEN = (0.1, 0.7, 0.2, 1.0)
+
+
+def slot_centres() -> list[float]:
+    """y of each slot centre in the fixture frame, the middle slot at 0."""
+    return [(k - (NUM_SLOTS - 1) / 2) * PITCH for k in range(NUM_SLOTS)]
+
+
+def build_fixture(scene, name: str = "fixture") -> Actor:
+    """A heavy dynamic fixture of boxes: a base plate and walls that leave ``NUM_SLOTS`` square slots in a
+    row along y. Its pose is the centre of the base plate's underside; the middle slot is green."""
+    b = scene.create_actor_builder()
+    mat = sapien.physx.PhysxMaterial(FIXTURE_FRICTION, FIXTURE_FRICTION, 0.0)
+    grey = sapien.render.RenderMaterial(base_color=GREY)
+    green = sapien.render.RenderMaterial(base_color=GREEN)
+    hx, hy = FIXTURE_HALF
+    h, zw = SLOT_DEPTH / 2, BASE + SLOT_DEPTH / 2
+    parts = [((hx, hy, BASE / 2), (0, 0, BASE / 2))]  # base plate
+    parts += [((SLOT_WALL / 2, hy, h), (s * (hx - SLOT_WALL / 2), 0, zw)) for s in (-1, 1)]  # long walls
+    for k in range(NUM_SLOTS + 1):  # cross walls
+        y = (k - NUM_SLOTS / 2) * PITCH
+        parts.append(((SLOT / 2, SLOT_WALL / 2, h), (0, y, zw)))
+    for half, p in parts:
+        b.add_box_collision(pose=sapien.Pose(p=p), half_size=half, material=mat, density=FIXTURE_DENSITY)
+        b.add_box_visual(pose=sapien.Pose(p=p), half_size=half, material=grey)
+    # the middle slot's floor, in green, a hair above the grey base plate
+    b.add_box_visual(
+        pose=sapien.Pose(p=(0, 0, BASE + 0.0005)), half_size=(SLOT / 2, SLOT / 2, 0.0005), material=green
+    )
+    b.initial_pose = sapien.Pose(p=[-1.0, -1.0, 0.0])
+    return b.build(name=name)
+
+
+@register_env("MVInsertion-v1", max_episode_steps=60)
+class MVInsertionEnv(MVBinEnv):
+    """**Task:** Insertion. Pick a block from the right bin and insert it into the middle (green) slot of
+    the fixture in the left bin.
+
+    **Scene:** the fixture is a heavy (0.9 kg) dynamic actor built from boxes (so its collision
+    geometry is convex parts on the CPU and the GPU backend): a 1 cm base plate with 2 cm high, 1 cm
+    thick walls that leave three square 5.9 cm slots in a row along y, i.e. 9 mm of clearance for the
+    5 cm block. It is dynamic so that the arm can push it, and pushing it out of the left bin fails
+    the episode.
+
+    **Randomisation (every episode):**
+
+    - three 5 cm blocks, blue or orange, at uniformly random non-overlapping positions in the right bin
+      (at least 1 cm apart, 3 cm from the walls), axis-aligned;
+    - the fixture at a uniformly random position in the left bin (at least 5 mm from the walls:
+      ±8.6 cm in x, ±1.7 cm in y), always axis-aligned;
+    - bin positions: uniform noise of ±0.025, ±0.05, ±0.05 m in x, y, z;
+    - each camera's position, look-at point and up vector: uniform noise of std ``camera_noise``.
+
+    **Episode:** at most 60 steps (the oracle needs about 38); the terminate command ends it earlier.
+
+    **Success** (judged at the end of the episode, on the terminate command or at the time limit): the
+    fixture is in the left bin, upright and on the bin floor, and a block is seated in its middle slot:
+    the block's centre, in the fixture's frame, is within 6.5 mm of the slot centre in x and y (the
+    clearance plus 2 mm) and within 5 mm of the height of a block resting on the slot floor; the block
+    is released and at rest. A block resting on the walls, or in a side slot, does not count.
+    """
+
+    block_half = HALF
+
+    def _load_task(self, options: dict) -> None:
+        self.blocks = self.build_blocks("block", NUM_BLOCKS, HALF)
+        self.fixture = build_fixture(self.scene)
+        self.oracle_block = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+
+    def _initialize_task(self, env_idx: torch.Tensor, options: dict) -> None:
+        b = len(env_idx)
+        q = torch.tensor([1.0, 0, 0, 0]).expand(b, 4)
+        xy = place_with_retries(self.bin_xy("right", env_idx), [HALF] * NUM_BLOCKS)
+        z = self.bin_floor_z("right", env_idx)[:, None] + HALF
+        for k, actor in enumerate(self.blocks):
+            actor.set_pose(Pose.create_from_pq(p=torch.cat([xy[:, k], z], dim=1), q=q))
+        pos = torch.cat([xy, z[:, None].expand(b, NUM_BLOCKS, 1)], dim=-1)
+        self.oracle_block[env_idx] = freest_block(pos, HALF)
+        lim = torch.tensor(FIXTURE_HALF)
+        lim = sc.BIN_INNER / 2 - lim - FIXTURE_WALL_GAP
+        fxy = self.bin_xy("left", env_idx) + (torch.rand(b, 2) * 2 - 1) * lim
+        fz = self.bin_floor_z("left", env_idx)[:, None]
+        self.fixture.set_pose(Pose.create_from_pq(p=torch.cat([fxy, fz], dim=1), q=q))
+        self.fixture.set_linear_velocity(torch.zeros(b, 3))
+        self.fixture.set_angular_velocity(torch.zeros(b, 3))
+
+    # ------------------------------------------------------------------ success
+    def _block_positions(self) -> torch.Tensor:
+        return torch.stack([blk.pose.p for blk in self.blocks], dim=1)  # (N, 3, 3)
+
+    def _in_fixture_frame(self, pos: torch.Tensor) -> torch.Tensor:
+        """(N, K, 3) positions ``pos`` (N, K, 3) in the fixture's frame."""
+        inv = self.fixture.pose.inv()
+        rot = inv.to_transformation_matrix()[:, :3, :3]  # (N, 3, 3)
+        return torch.einsum("nij,nkj->nki", rot, pos) + inv.p[:, None, :]
+
+    def fixture_in_left_bin(self) -> torch.Tensor:
+        """(N,) bool: the fixture stands upright on the left bin's floor, inside its walls."""
+        p = self.fixture.pose.p
+        rot = self.fixture.pose.to_transformation_matrix()[:, :3, :3]
+        upright = rot[:, 2, 2] > 0.98  # the fixture's z axis within about 11 degrees of vertical
+        on_floor = (
+            p[:, 2] - self.bin_floor_z("left", torch.arange(self.num_envs, device=self.device))
+        ).abs() < 0.01
+        return self.in_bin(p, "left") & upright & on_floor
+
+    def evaluate(self) -> dict:
+        rel = self._in_fixture_frame(self._block_positions())
+        seated_height = BASE + HALF
+        in_middle = (rel[..., 0].abs() < SEAT_TOL_XY) & (rel[..., 1].abs() < SEAT_TOL_XY)
+        seated = in_middle & ((rel[..., 2] - seated_height).abs() < SEAT_TOL_Z)
+        free = self.released_and_still(self.blocks)
+        fixture_ok = self.fixture_in_left_bin()
+        block_seated = (seated & free).any(dim=1)
+        return dict(
+            success=fixture_ok & block_seated,
+            block_seated=block_seated,
+            block_above_middle_slot=in_middle.any(dim=1),
+            fixture_in_left_bin=fixture_ok,
+        )
+
+    # ------------------------------------------------------------------ scripted policies
+    def slot_position(self) -> torch.Tensor:
+        """(N, 3) world position of a block's centre when seated in the middle slot."""
+        local = torch.tensor([0.0, 0.0, BASE + HALF], device=self.device).expand(self.num_envs, 1, 3)
+        pose = self.fixture.pose
+        rot = pose.to_transformation_matrix()[:, :3, :3]
+        return torch.einsum("nij,nkj->nki", rot, local)[:, 0] + pose.p
+
+    def oracle_held(self) -> torch.Tensor:
+        """(N, 3) the grip point on the block the oracle moves (chosen at reset: the freest one)."""
+        p = self._block_positions()[torch.arange(self.num_envs, device=self.device), self.oracle_block]
+        return p + torch.tensor([0.0, 0.0, GRASP_HEIGHT], device=self.device)
+
+    def oracle_targets(self):
+        """Privileged (pick, place) tool positions for the scripted policies: the grip point on the freest
+        block, and the grip point of a block seated in the middle slot."""
+        place = self.slot_position() + torch.tensor([0.0, 0.0, GRASP_HEIGHT], device=self.device)
+        return self.oracle_held(), place
+
+    def _privileged_state(self):
+        return dict(
+            tcp_pos=self.agent.tcp_pos,
+            blocks_pos=self._block_positions().flatten(1),
+            fixture_pos=self.fixture.pose.p,
+        )
