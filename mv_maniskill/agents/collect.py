@@ -1,0 +1,251 @@
+"""Acting in a vectorised Gymnasium env: the CEM policy, exploration, episode assembly, evaluation.
+
+Works with any ``gymnasium.vector.VectorEnv`` whose observations follow
+:mod:`mv_maniskill.interface` (numpy dict, env dimension first), in either autoreset mode:
+
+- ``NEXT_STEP`` (Gymnasium's default): the step that ends an episode returns its final observation;
+  the next ``step`` call resets that env, ignores its action and returns the first observation of
+  the new episode with reward 0. That step is not a transition and is not recorded.
+- ``SAME_STEP``: the ending step returns the new episode's first observation; the final observation
+  and info are in ``info["final_obs"]`` (Gymnasium: an object array of per-env dicts) or
+  ``info["final_observation"]`` (ManiSkill's GPU ``ManiSkillVectorEnv``: a batched dict), and
+  ``info["final_info"]``.
+
+Torch tensors (ManiSkill's GPU vector env) are converted to numpy on arrival.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from mv_maniskill import interface
+from mv_maniskill.agents.cem import CEMSampler
+from mv_maniskill.agents.networks import QNetwork, obs_to_tensors
+
+
+@dataclass
+class ExplorationConfig:
+    """Exploration around the CEM action while collecting."""
+
+    epsilon: float = 0.2
+    """Probability of replacing the CEM action by a random action."""
+    noise_std: float = 0.1
+    """Gaussian noise added to the CEM displacement (then clipped to [-1, 1])."""
+    random_terminate_prob: float = 0.1
+    """Probability that a random action has its terminate command on (open/close are fair coins)."""
+
+
+def autoreset_mode(envs: gym.vector.VectorEnv) -> gym.vector.AutoresetMode:
+    mode = envs.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)
+    mode = mode if isinstance(mode, gym.vector.AutoresetMode) else gym.vector.AutoresetMode(mode)
+    if mode == gym.vector.AutoresetMode.DISABLED:
+        raise ValueError("collection needs an autoresetting vector env (NEXT_STEP or SAME_STEP)")
+    return mode
+
+
+def to_numpy(x: Any) -> np.ndarray:
+    """A numpy array from a numpy array, a scalar or a (possibly CUDA) torch tensor."""
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def select_views(obs: dict[str, Any], view_idx: Sequence[int], use_depth: bool) -> dict[str, np.ndarray]:
+    """Keep only the agent's views (and depth only if it uses depth) of a batched observation."""
+    out = {
+        "rgb": to_numpy(obs["rgb"])[:, list(view_idx)],
+        "gripper": to_numpy(obs["gripper"]).astype(np.float32),
+    }
+    if use_depth:
+        out["depth"] = to_numpy(obs["depth"])[:, list(view_idx)]
+    return out
+
+
+class QPolicy:
+    """Greedy CEM policy of a Q-network, optionally restricted to a subset of its views."""
+
+    def __init__(
+        self,
+        qnet: QNetwork,
+        cem: CEMSampler,
+        generator: torch.Generator,
+        view_mask: Sequence[bool] | None = None,
+    ):
+        self.qnet, self.cem, self.generator = qnet, cem, generator
+        self.view_mask = None if view_mask is None else torch.as_tensor(view_mask, dtype=torch.bool)
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Actions (B, 6) and their Q-values (B,) for view-selected numpy observations."""
+        self.qnet.eval()
+        device = next(self.qnet.parameters()).device
+        state = self.qnet.encode(obs_to_tensors(obs, device, self.qnet.uses_depth), self.view_mask)
+        a, s = self.cem.select(lambda x: self.qnet.score(state, x), len(obs["rgb"]), self.generator, device)
+        return a.cpu().numpy(), torch.sigmoid(s).cpu().numpy()
+
+
+def explore(actions: np.ndarray, config: ExplorationConfig, rng: np.random.Generator) -> np.ndarray:
+    """Epsilon-random actions and Gaussian displacement noise around ``actions`` (B, 6)."""
+    a = actions.copy()
+    a[:, :3] = np.clip(a[:, :3] + rng.normal(0, config.noise_std, a[:, :3].shape), -1, 1)
+    rand = rng.random(len(a)) < config.epsilon
+    if rand.any():
+        n = int(rand.sum())
+        r = np.zeros((n, interface.ACTION_DIM), np.float32)
+        r[:, :3] = rng.uniform(-1, 1, (n, 3))
+        r[:, interface.OPEN] = rng.random(n) < 0.5
+        r[:, interface.CLOSE] = rng.random(n) < 0.5
+        r[:, interface.TERMINATE] = rng.random(n) < config.random_terminate_prob
+        a[rand] = r
+    return a.astype(np.float32)
+
+
+def _index(tree: Any, i: int) -> Any:
+    if isinstance(tree, dict):
+        return {k: _index(v, i) for k, v in tree.items()}
+    return tree[i]
+
+
+class _EpisodeBuffer:
+    def __init__(self, first_obs: dict[str, np.ndarray]):
+        self.frames = [first_obs]
+        self.actions: list[np.ndarray] = []
+        self.rewards: list[float] = []
+        self.terminated: list[bool] = []
+        self.truncated: list[bool] = []
+
+    def add(self, action, obs, reward, term, trunc) -> None:
+        self.actions.append(np.asarray(action, np.float32))
+        self.frames.append(obs)
+        self.rewards.append(float(reward))
+        self.terminated.append(bool(term))
+        self.truncated.append(bool(trunc))
+
+    def episode(self, success: bool, seed: int) -> dict[str, np.ndarray]:
+        ep = {
+            "rgb": np.stack([f["rgb"] for f in self.frames]),
+            "gripper": np.stack([f["gripper"] for f in self.frames]).astype(np.float32),
+            "action": np.stack(self.actions),
+            "reward": np.array(self.rewards, np.float32),
+            "terminated": np.array(self.terminated, bool),
+            "truncated": np.array(self.truncated, bool),
+            "success": np.array(bool(success)),
+            "seed": np.array(seed, np.int64),
+        }
+        if "depth" in self.frames[0]:
+            ep["depth"] = np.stack([f["depth"] for f in self.frames])
+        return ep
+
+
+def _success(info: dict[str, Any], i: int, reward: float) -> bool:
+    if "success" in info and ("_success" not in info or to_numpy(info["_success"])[i]):
+        return bool(to_numpy(info["success"]).reshape(-1)[i])
+    return reward > 0.5
+
+
+def _final_obs(info: dict[str, Any], i: int) -> dict[str, Any]:
+    final = info["final_obs"] if "final_obs" in info else info["final_observation"]
+    if isinstance(final, dict):
+        return {k: to_numpy(v)[i] for k, v in final.items()}
+    return final[i]
+
+
+class Collector:
+    """Steps a vector env with a policy and returns finished episodes in the episode-file format.
+
+    ``explore_config=None`` acts greedily. Episodes hold only the views in ``view_idx`` (and depth
+    only with ``use_depth``). Partial episodes are lost if the collector is discarded.
+    """
+
+    def __init__(
+        self,
+        envs: gym.vector.VectorEnv,
+        policy: QPolicy,
+        view_idx: Sequence[int],
+        use_depth: bool = False,
+        explore_config: ExplorationConfig | None = None,
+        seed: int = 0,
+    ):
+        self.envs, self.policy, self.view_idx, self.use_depth = envs, policy, list(view_idx), use_depth
+        self.explore_config = explore_config
+        self.mode = autoreset_mode(envs)
+        self.rng = np.random.default_rng(seed)
+        self.seed = seed
+        obs, _ = envs.reset(seed=seed)
+        self.obs = select_views(obs, self.view_idx, use_depth)
+        n = envs.num_envs
+        self.buffers = [_EpisodeBuffer(_index(self.obs, i)) for i in range(n)]
+        self.pending_reset = np.zeros(n, bool)
+        self.transitions = 0
+        self.last_q = np.zeros(n, np.float32)
+
+    def step(self) -> list[tuple[int, dict[str, np.ndarray]]]:
+        """One vector step; returns ``(env index, episode)`` for each episode it finished."""
+        actions, self.last_q = self.policy.act(self.obs)
+        if self.explore_config is not None:
+            actions = explore(actions, self.explore_config, self.rng)
+        obs, reward, term, trunc, info = self.envs.step(actions)
+        obs = select_views(obs, self.view_idx, self.use_depth)
+        reward, term, trunc = (
+            to_numpy(reward).reshape(-1),
+            to_numpy(term).reshape(-1),
+            to_numpy(trunc).reshape(-1),
+        )
+        finished = []
+        for i in range(self.envs.num_envs):
+            if self.pending_reset[i]:
+                self.buffers[i] = _EpisodeBuffer(_index(obs, i))
+                self.pending_reset[i] = False
+                continue
+            done = bool(term[i] or trunc[i])
+            if done and self.mode == gym.vector.AutoresetMode.SAME_STEP:
+                final = {k: to_numpy(v)[None] for k, v in _final_obs(info, i).items()}
+                last = _index(select_views(final, self.view_idx, self.use_depth), 0)
+                success = _success(info.get("final_info", {}), i, float(reward[i]))
+            else:
+                last = _index(obs, i)
+                success = _success(info, i, float(reward[i])) if done else False
+            self.buffers[i].add(actions[i], last, reward[i], term[i], trunc[i])
+            self.transitions += 1
+            if done:
+                finished.append((i, self.buffers[i].episode(success, -1)))
+                if self.mode == gym.vector.AutoresetMode.SAME_STEP:
+                    self.buffers[i] = _EpisodeBuffer(_index(obs, i))
+                else:
+                    self.pending_reset[i] = True
+        self.obs = obs
+        return finished
+
+
+def evaluate(
+    envs: gym.vector.VectorEnv,
+    policy: QPolicy,
+    view_idx: Sequence[int],
+    num_episodes: int,
+    use_depth: bool = False,
+    seed: int = 0,
+) -> dict[str, float]:
+    """Greedy success rate and return over ``num_episodes`` episodes (the first ones of each env, so
+    short episodes are not over-counted)."""
+    col = Collector(envs, policy, view_idx, use_depth, None, seed)
+    per_env = -(-num_episodes // envs.num_envs)
+    counts = np.zeros(envs.num_envs, int)
+    eps: list[dict[str, np.ndarray]] = []
+    while counts.min() < per_env:
+        for i, ep in col.step():
+            if counts[i] < per_env:
+                eps.append(ep)
+                counts[i] += 1
+    eps = eps[:num_episodes]
+    return {
+        "eval/success": float(np.mean([e["success"] for e in eps])),
+        "eval/return": float(np.mean([e["reward"].sum() for e in eps])),
+        "eval/length": float(np.mean([len(e["action"]) for e in eps])),
+        "eval/episodes": float(len(eps)),
+    }

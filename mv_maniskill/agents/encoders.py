@@ -1,0 +1,219 @@
+"""Vision encoders ``f`` of the paper, selectable by name through :data:`ENCODERS`.
+
+Every encoder is built for ``num_views`` views (the images arrive as (B, V, H, W, 3) in that order)
+and takes a boolean view mask (B, V) or (V,) at call time, so any non-empty subset of its views can
+be used without rebuilding: masked-out views are skipped (never fed as zero images) and excluded
+from the average. An encoder returns per-head embeddings (B, K, E) and a head weight (B, K); fused
+encoders have K = 1, ``mv_qagg`` has one head (one whole Q-network) per view.
+
+A new encoder is one class here plus one entry in :data:`ENCODERS`.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from mv_maniskill.agents.networks import DEPTH_SCALE, ConvTower
+
+
+def resolve_view_mask(view_mask: Tensor | None, batch: int, num_views: int, device: torch.device) -> Tensor:
+    """A (B, V) bool mask from ``None`` (all views), (V,) or (B, V); raises if a row keeps no view."""
+    if view_mask is None:
+        return torch.ones(batch, num_views, dtype=torch.bool, device=device)
+    m = torch.as_tensor(view_mask, dtype=torch.bool, device=device)
+    if m.dim() == 1:
+        m = m[None].expand(batch, -1)
+    if m.shape != (batch, num_views):
+        raise ValueError(f"view mask must be ({num_views},) or ({batch}, {num_views}), got {tuple(m.shape)}")
+    if not bool(m.any(1).all()):
+        raise ValueError("view mask keeps no view for some sample; keep at least one")
+    return m
+
+
+def sample_view_masks(batch: int, num_views: int, generator: torch.Generator | None = None) -> Tensor:
+    """Masks (B, V) drawn uniformly from the ``2^V - 1`` non-empty subsets of the views."""
+    codes = torch.randint(1, 2**num_views, (batch,), generator=generator)
+    return ((codes[:, None] >> torch.arange(num_views)) & 1).bool()
+
+
+def masked_tower(tower: nn.Module, images: Tensor, keep: Tensor, embed_dim: int) -> Tensor:
+    """``tower`` on the rows of ``images`` where ``keep``; zeros (no graph) elsewhere."""
+    out = images.new_zeros(images.shape[0], embed_dim, dtype=torch.float32)
+    if bool(keep.all()):
+        return tower(images)
+    if bool(keep.any()):
+        rows = keep.nonzero(as_tuple=True)[0]
+        out = out.index_put((rows,), tower(images[rows]))
+    return out
+
+
+class Encoder(nn.Module):
+    """Base of the encoders: records the views, resolution, embedding size and head count."""
+
+    num_heads_per_view = False
+    uses_depth = False
+    min_views, max_views = 1, 16
+
+    def __init__(self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32):
+        super().__init__()
+        name = type(self).__name__
+        if not self.min_views <= num_views <= self.max_views:
+            raise ValueError(f"{name} takes {self.min_views} to {self.max_views} views, got {num_views}")
+        self.num_views, self.resolution, self.embed_dim, self.channels = (
+            num_views,
+            resolution,
+            embed_dim,
+            channels,
+        )
+
+    @property
+    def num_heads(self) -> int:
+        return self.num_views if self.num_heads_per_view else 1
+
+    def tower(self, in_channels: int = 3, scale: float = 1 / 255) -> ConvTower:
+        return ConvTower(in_channels, self.resolution, self.embed_dim, self.channels, scale)
+
+    def mask(self, rgb: Tensor, view_mask: Tensor | None) -> Tensor:
+        if rgb.dim() != 5 or rgb.shape[1] != self.num_views:
+            raise ValueError(f"expected rgb (B, {self.num_views}, H, W, 3), got {tuple(rgb.shape)}")
+        return resolve_view_mask(view_mask, rgb.shape[0], self.num_views, rgb.device)
+
+    def average(self, rgb: Tensor, m: Tensor, towers: list[nn.Module]) -> Tensor:
+        """``sum_i m_i f_i(o_i) / sum_i m_i`` over the views."""
+        total = sum(masked_tower(t, rgb[:, i], m[:, i], self.embed_dim) for i, t in enumerate(towers))
+        return total / m.sum(1, keepdim=True).float()
+
+
+class SingleViewEncoder(Encoder):
+    """``sv_shoulder``: one RGB tower on the single (shoulder) view."""
+
+    max_views = 1
+
+    def __init__(self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32):
+        super().__init__(num_views, resolution, embed_dim, channels)
+        self.rgb_tower = self.tower()
+
+    def forward(
+        self, rgb: Tensor, depth: Tensor | None, view_mask: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        m = self.mask(rgb, view_mask)
+        return self.rgb_tower(rgb[:, 0])[:, None], m[:, :1]
+
+
+class RGBDEncoder(Encoder):
+    """``sv_rgbd``: shoulder RGB and shoulder depth in separate towers, embeddings concatenated and projected."""
+
+    max_views = 1
+    uses_depth = True
+
+    def __init__(self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32):
+        super().__init__(num_views, resolution, embed_dim, channels)
+        self.rgb_tower = self.tower()
+        self.depth_tower = self.tower(1, DEPTH_SCALE)
+        self.fuse = nn.Linear(2 * embed_dim, embed_dim)
+
+    def forward(
+        self, rgb: Tensor, depth: Tensor | None, view_mask: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        if depth is None:
+            raise ValueError("sv_rgbd needs depth images (obs_mode='rgb+depth')")
+        m = self.mask(rgb, view_mask)
+        e = torch.cat([self.rgb_tower(rgb[:, 0]), self.depth_tower(depth[:, 0])], -1)
+        return self.fuse(torch.relu(e))[:, None], m[:, :1]
+
+
+class MultiTowerEncoder(Encoder):
+    """``mv_towers``: one tower per view (separate weights), embeddings averaged over the kept views."""
+
+    def __init__(self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32):
+        super().__init__(num_views, resolution, embed_dim, channels)
+        self.towers = nn.ModuleList(self.tower() for _ in range(num_views))
+
+    def training_mask(self, m: Tensor) -> Tensor:
+        return m
+
+    def forward(
+        self, rgb: Tensor, depth: Tensor | None, view_mask: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        m = self.training_mask(self.mask(rgb, view_mask))
+        ones = torch.ones(rgb.shape[0], 1, dtype=torch.bool, device=rgb.device)
+        return self.average(rgb, m, list(self.towers))[:, None], ones
+
+
+class SensorDropoutEncoder(MultiTowerEncoder):
+    """``mv_dropout``: ``mv_towers`` whose view subset, in training mode, is drawn per sample uniformly
+    from the ``2^V - 1`` non-empty subsets (the paper's implementation detail). The drawn mask replaces
+    the given one; in eval mode the given mask is used as is. Draws use torch's global RNG.
+    """
+
+    def training_mask(self, m: Tensor) -> Tensor:
+        if not self.training:
+            return m
+        return sample_view_masks(m.shape[0], self.num_views).to(m.device)
+
+
+class SiameseEncoder(Encoder):
+    """``mv_siamese``: one tower shared by all views, embeddings averaged over the kept views."""
+
+    def __init__(self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32):
+        super().__init__(num_views, resolution, embed_dim, channels)
+        self.shared_tower = self.tower()
+
+    def forward(
+        self, rgb: Tensor, depth: Tensor | None, view_mask: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        m = self.mask(rgb, view_mask)
+        b, i = m.nonzero(as_tuple=True)
+        emb = self.shared_tower(rgb[b, i])
+        total = rgb.new_zeros(rgb.shape[0], self.embed_dim, dtype=torch.float32).index_add(0, b, emb)
+        ones = torch.ones(rgb.shape[0], 1, dtype=torch.bool, device=rgb.device)
+        return (total / m.sum(1, keepdim=True).float())[:, None], ones
+
+
+class QAggregateEncoder(Encoder):
+    """``mv_qagg``: one tower per view, each feeding its own Q head (a whole Q-network per view).
+
+    The network averages the per-view Q-values as probabilities (see
+    :class:`mv_maniskill.agents.networks.QNetwork`) over the kept views.
+    """
+
+    num_heads_per_view = True
+
+    def __init__(self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32):
+        super().__init__(num_views, resolution, embed_dim, channels)
+        self.towers = nn.ModuleList(self.tower() for _ in range(num_views))
+
+    def forward(
+        self, rgb: Tensor, depth: Tensor | None, view_mask: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        m = self.mask(rgb, view_mask)
+        emb = torch.stack(
+            [masked_tower(t, rgb[:, i], m[:, i], self.embed_dim) for i, t in enumerate(self.towers)], 1
+        )
+        return emb, m
+
+
+ENCODERS: dict[str, type[Encoder]] = {
+    "sv_shoulder": SingleViewEncoder,
+    "sv_rgbd": RGBDEncoder,
+    "mv_towers": MultiTowerEncoder,
+    "mv_siamese": SiameseEncoder,
+    "mv_dropout": SensorDropoutEncoder,
+    "mv_qagg": QAggregateEncoder,
+}
+SINGLE_VIEW_ENCODERS = frozenset(k for k, v in ENCODERS.items() if v.max_views == 1)
+
+
+def encoder_class(name: str) -> type[Encoder]:
+    """The encoder class registered as ``name``; ``ValueError`` listing the valid names otherwise."""
+    if name not in ENCODERS:
+        raise ValueError(f"unknown encoder {name!r}; valid encoders are {', '.join(ENCODERS)}")
+    return ENCODERS[name]
+
+
+def make_encoder(
+    name: str, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32
+) -> Encoder:
+    """Build the encoder registered as ``name`` for ``num_views`` views of ``resolution`` pixels."""
+    return encoder_class(name)(num_views, resolution, embed_dim, channels)

@@ -1,0 +1,172 @@
+"""The Q-network of the paper: ``Q(s, a) = Q(f(images), g(gripper), h(action))``.
+
+``f`` is an encoder from :mod:`mv_maniskill.agents.encoders` (convolutional towers); ``g`` and ``h``
+are dense layers; the three embeddings are added and a small MLP gives one logit. The Q-value is
+``sigmoid(logit)``, the probability-like value QT-Opt learns with a cross-entropy loss.
+
+The state part (``f`` and ``g``) is computed once per state and shared by every action scored for it,
+so CEM scores ``B x N`` actions with ``B`` encoder passes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from mv_maniskill.interface import ACTION_DIM
+
+OBS_KEYS = frozenset({"rgb", "depth", "gripper"})
+"""The only observation keys the Q-network accepts: images and the gripper bit."""
+RGB_SCALE = 1 / 255
+DEPTH_SCALE = 1 / 1000
+"""Depth arrives in uint16 millimetres; the network sees metres."""
+
+
+def check_obs(obs: Mapping[str, Tensor]) -> None:
+    """Raise ``ValueError`` if ``obs`` holds anything but images and the gripper bit."""
+    extra = set(obs) - OBS_KEYS
+    if extra:
+        raise ValueError(
+            f"the Q-network sees only {', '.join(sorted(OBS_KEYS))}; got extra keys {', '.join(sorted(extra))}"
+        )
+    if "rgb" not in obs or "gripper" not in obs:
+        raise ValueError("the Q-network needs 'rgb' and 'gripper' observations")
+
+
+class ConvTower(nn.Module):
+    """``f_i``: one image (N, H, W, C) of uint8 RGB or uint16 depth -> embedding (N, E).
+
+    3x3 stride-2 convs until the map is at most 4x4 (4 at most), preceded by stride-1 convs where
+    that gives fewer than 3 layers (small images), then one dense layer. Images are scaled to float
+    once, here. At 64x64 that is 4 strided convs (about 4 MMAC per image with 32 channels).
+    """
+
+    MIN_LAYERS, MAX_LAYERS = 3, 4
+
+    def __init__(
+        self,
+        in_channels: int,
+        resolution: int,
+        embed_dim: int = 64,
+        channels: int = 32,
+        scale: float = RGB_SCALE,
+    ):
+        super().__init__()
+        self.scale = scale
+        strides, size = [], resolution
+        while size > 4 and len(strides) < self.MAX_LAYERS:
+            strides.append(2)
+            size = math.ceil(size / 2)
+        strides = [1] * max(0, self.MIN_LAYERS - len(strides)) + strides
+        layers: list[nn.Module] = []
+        for k, stride in enumerate(strides):
+            layers += [nn.Conv2d(in_channels if k == 0 else channels, channels, 3, stride, 1), nn.ReLU()]
+        self.conv = nn.Sequential(*layers)
+        self.fc = nn.Linear(channels * size * size, embed_dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = x.permute(0, 3, 1, 2).float() * self.scale
+        return self.fc(self.conv(x).flatten(1))
+
+
+class QHead(nn.Module):
+    """``g`` (gripper), ``h`` (action), the additive merge and the dense layers down to one logit."""
+
+    def __init__(self, embed_dim: int = 64, hidden: int = 64):
+        super().__init__()
+        self.g = nn.Linear(1, embed_dim)
+        self.h = nn.Sequential(nn.Linear(ACTION_DIM, embed_dim), nn.ReLU(), nn.Linear(embed_dim, embed_dim))
+        self.mlp = nn.Sequential(
+            nn.ReLU(),
+            nn.Linear(embed_dim, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, hidden),
+            nn.ReLU(),
+            nn.Linear(hidden, 1),
+        )
+
+    def forward(self, state: Tensor, gripper: Tensor, actions: Tensor) -> Tensor:
+        """state (B, E), gripper (B, 1), actions (B, N, 6) -> logits (B, N)."""
+        s = state + self.g(gripper)
+        return self.mlp(s[:, None, :] + self.h(actions)).squeeze(-1)
+
+
+class State(NamedTuple):
+    """The encoded state: per-head embeddings (B, K, E), which heads count (B, K), gripper (B, 1)."""
+
+    embedding: Tensor
+    weight: Tensor
+    gripper: Tensor
+
+
+def mean_probability_logit(logits: Tensor, weight: Tensor) -> Tensor:
+    """Logit of the mean of ``sigmoid(logits)`` over the kept heads (dim 1); exact and stable.
+
+    ``log mean p - log mean (1 - p)``; the ``1/K`` factors cancel. With one head this is the identity.
+    """
+    w = weight[..., None] if logits.dim() == 3 else weight
+    neg_inf = torch.finfo(logits.dtype).min
+    log_p = torch.where(w, F.logsigmoid(logits), neg_inf)
+    log_q = torch.where(w, F.logsigmoid(-logits), neg_inf)
+    return torch.logsumexp(log_p, 1) - torch.logsumexp(log_q, 1)
+
+
+class QNetwork(nn.Module):
+    """Encoder plus one :class:`QHead` per encoder output (one for fused encoders, V for ``mv_qagg``).
+
+    With several heads the Q-value is the mean of the per-head Q-values *as probabilities*
+    (``sigmoid``), the paper's "mean of the per view Q-values", returned as the logit of that mean.
+    """
+
+    def __init__(self, encoder: nn.Module, hidden: int = 64):
+        super().__init__()
+        self.encoder = encoder
+        self.heads = nn.ModuleList(QHead(encoder.embed_dim, hidden) for _ in range(encoder.num_heads))
+
+    @property
+    def num_views(self) -> int:
+        return self.encoder.num_views
+
+    @property
+    def uses_depth(self) -> bool:
+        return self.encoder.uses_depth
+
+    def encode(self, obs: Mapping[str, Tensor], view_mask: Tensor | None = None) -> State:
+        """Encode ``obs`` (rgb (B, V, H, W, 3) uint8, optional depth, gripper (B, 1)) with views in ``view_mask``."""
+        check_obs(obs)
+        emb, weight = self.encoder(obs["rgb"], obs.get("depth"), view_mask)
+        return State(emb, weight, obs["gripper"].float())
+
+    def score(self, state: State, actions: Tensor) -> Tensor:
+        """Logits (B, N) of actions (B, N, 6) in the encoded states."""
+        actions = actions.float()
+        if len(self.heads) == 1:
+            return self.heads[0](state.embedding[:, 0], state.gripper, actions)
+        logits = torch.stack(
+            [h(state.embedding[:, k], state.gripper, actions) for k, h in enumerate(self.heads)], 1
+        )
+        return mean_probability_logit(logits, state.weight)
+
+    def forward(self, obs: Mapping[str, Tensor], actions: Tensor, view_mask: Tensor | None = None) -> Tensor:
+        """Logits of ``actions`` (B, 6) -> (B,), or (B, N, 6) -> (B, N)."""
+        single = actions.dim() == 2
+        out = self.score(self.encode(obs, view_mask), actions[:, None] if single else actions)
+        return out[:, 0] if single else out
+
+
+def obs_to_tensors(
+    obs: Mapping[str, object], device: torch.device | str = "cpu", use_depth: bool = False
+) -> dict[str, Tensor]:
+    """Numpy observations (env dim first) -> the tensors the Q-network takes; other keys are dropped."""
+    out = {
+        "rgb": torch.as_tensor(obs["rgb"], device=device),
+        "gripper": torch.as_tensor(obs["gripper"], device=device),
+    }
+    if use_depth:
+        out["depth"] = torch.as_tensor(obs["depth"], device=device)
+    return out

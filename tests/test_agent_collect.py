@@ -1,0 +1,126 @@
+"""Collection in both autoreset modes, on a tiny counting env and on the synthetic env."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from mv_maniskill.agents import CEMSampler, build_qnetwork
+from mv_maniskill.agents.collect import Collector, ExplorationConfig, QPolicy, evaluate
+from mv_maniskill.data import validate_episode
+from mv_maniskill.synthetic import MVSyntheticEnv, make_synthetic_vec_env
+
+
+class CountingEnv(gym.Env):
+    """Frame pixels = step index within the episode; episodes last ``length`` steps, then time out."""
+
+    def __init__(self, length: int):
+        self.length = length
+        self.observation_space = gym.spaces.Dict(
+            {
+                "rgb": gym.spaces.Box(0, 255, (3, 4, 4, 3), np.uint8),
+                "gripper": gym.spaces.Box(0, 1, (1,), np.float32),
+            }
+        )
+        self.action_space = gym.spaces.Box(-1, 1, (6,), np.float32)
+
+    def _obs(self):
+        return {"rgb": np.full((3, 4, 4, 3), self.t, np.uint8), "gripper": np.zeros(1, np.float32)}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.t += 1
+        done = self.t >= self.length
+        return self._obs(), 1.0 if done else -0.05, False, done, {"success": done}
+
+
+@pytest.mark.parametrize("mode", [gym.vector.AutoresetMode.NEXT_STEP, gym.vector.AutoresetMode.SAME_STEP])
+def test_episodes_are_whole_in_both_autoreset_modes(mode):
+    envs = gym.vector.SyncVectorEnv([lambda n=n: CountingEnv(2 + n) for n in range(2)], autoreset_mode=mode)
+    qnet = build_qnetwork("mv_towers", 3, 4, embed_dim=8, channels=4)
+    col = Collector(envs, QPolicy(qnet, CEMSampler(), torch.Generator().manual_seed(0)), [0, 1, 2])
+    got = {0: [], 1: []}
+    for _ in range(12):
+        for i, ep in col.step():
+            got[i].append(ep)
+    for i, eps in got.items():
+        length = 2 + i
+        assert len(eps) >= 2
+        for ep in eps:
+            validate_episode(ep)
+            np.testing.assert_array_equal(ep["rgb"][:, 0, 0, 0, 0], np.arange(length + 1))
+            assert ep["truncated"][-1] and not ep["truncated"][:-1].any() and not ep["terminated"].any()
+            assert bool(ep["success"])
+
+
+def test_synthetic_env_collection_and_eval():
+    envs = make_synthetic_vec_env(3)
+    qnet = build_qnetwork("mv_qagg", 3, 16, embed_dim=8, channels=4)
+    policy = QPolicy(qnet, CEMSampler(), torch.Generator().manual_seed(0))
+    col = Collector(envs, policy, [0, 1, 2], explore_config=ExplorationConfig(epsilon=1.0), seed=0)
+    eps = [ep for _ in range(20) for _, ep in col.step()]
+    assert eps and sum(len(e["action"]) for e in eps) <= col.transitions <= 60
+    for ep in eps:
+        validate_episode(ep)
+        assert ep["rgb"].shape[1:] == (3, 16, 16, 3)
+        assert ep["terminated"][-1] or ep["truncated"][-1]
+    out = evaluate(make_synthetic_vec_env(2), policy, [0, 1, 2], 5, seed=1)
+    assert out["eval/episodes"] == 5 and 0 <= out["eval/success"] <= 1
+
+
+def test_synthetic_env_no_single_view_determines_the_target():
+    # two states differing only in z look the same from the shoulder, differently from left and right
+    env = MVSyntheticEnv()
+    env.reset(seed=0)
+    env.target[:] = (0.1, 0.2, -0.5)
+    a = env._obs()["rgb"]
+    env.target[2] = 0.5
+    b = env._obs()["rgb"]
+    assert (a[0] == b[0]).all() and (a[1] != b[1]).any() and (a[2] != b[2]).any()
+
+
+class TorchBatchedFinalObs(gym.vector.VectorWrapper):
+    """Mimics ManiSkill's GPU vector env: torch outputs, batched ``final_observation`` dict."""
+
+    def reset(self, **kw):
+        obs, info = self.env.reset(**kw)
+        return {k: torch.as_tensor(v) for k, v in obs.items()}, info
+
+    def step(self, actions):
+        obs, r, term, trunc, info = self.env.step(actions)
+        if "final_obs" in info:
+            done = info.pop("_final_obs")
+            final = info.pop("final_obs")
+            batched = {
+                k: np.stack([final[i][k] if done[i] else obs[k][i] for i in range(len(done))]) for k in obs
+            }
+            info["final_observation"] = {k: torch.as_tensor(v) for k, v in batched.items()}
+        t = torch.as_tensor
+        return {k: t(v) for k, v in obs.items()}, t(r), t(term), t(trunc), info
+
+
+def test_torch_vector_env_with_batched_final_observation():
+    base = gym.vector.SyncVectorEnv(
+        [lambda n=n: CountingEnv(2 + n) for n in range(2)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+    )
+    envs = TorchBatchedFinalObs(base)
+    qnet = build_qnetwork("mv_siamese", 3, 4, embed_dim=8, channels=4)
+    col = Collector(envs, QPolicy(qnet, CEMSampler(), torch.Generator().manual_seed(0)), [0, 1, 2])
+    eps = [(i, ep) for _ in range(8) for i, ep in col.step()]
+    assert len(eps) >= 4
+    for i, ep in eps:
+        np.testing.assert_array_equal(ep["rgb"][:, 0, 0, 0, 0], np.arange(2 + i + 1))
+        assert bool(ep["success"])
+
+
+def test_synthetic_env_passes_gymnasium_checks_and_is_registered():
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make("MVSynthetic-v0", obs_mode="rgb+depth", cameras=("left", "right"))
+    check_env(env.unwrapped)
+    obs, _ = env.reset(seed=0)
+    assert obs["rgb"].shape == (2, 16, 16, 3) and obs["depth"].dtype == np.uint16

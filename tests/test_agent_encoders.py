@@ -1,0 +1,128 @@
+"""Encoders: shapes for every view subset, gradients only through the towers in use, dropout masks."""
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+from scipy import stats
+
+from mv_maniskill.agents import ENCODERS, build_qnetwork
+from mv_maniskill.agents.encoders import SINGLE_VIEW_ENCODERS, make_encoder, sample_view_masks
+
+RES = 16
+
+
+def obs_batch(b: int, v: int, depth: bool, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    obs = {
+        "rgb": torch.randint(0, 256, (b, v, RES, RES, 3), generator=g, dtype=torch.uint8),
+        "gripper": torch.randint(0, 2, (b, 1), generator=g).float(),
+    }
+    if depth:
+        obs["depth"] = torch.randint(500, 3000, (b, v, RES, RES, 1), generator=g).to(torch.uint16)
+    return obs
+
+
+def subsets(v: int):
+    for k in range(1, v + 1):
+        yield from itertools.combinations(range(v), k)
+
+
+def tower_params(qnet) -> dict[str, list[torch.nn.Parameter]]:
+    """Parameters of each vision tower, by module name."""
+    out = {}
+    for name, mod in qnet.encoder.named_modules():
+        if type(mod).__name__ == "ConvTower":
+            out[name] = list(mod.parameters())
+    return out
+
+
+def tower_views(name: str, tower: str, v: int) -> set[int]:
+    """Views a tower reads."""
+    if tower.startswith("towers."):
+        return {int(tower.split(".")[1])}
+    if tower == "shared_tower":
+        return set(range(v))
+    return {0}
+
+
+@pytest.mark.parametrize("name", list(ENCODERS))
+def test_shapes_and_gradients_for_every_view_subset(name):
+    v = 1 if name in SINGLE_VIEW_ENCODERS else 3
+    torch.manual_seed(0)
+    qnet = build_qnetwork(name, v, RES, embed_dim=16, channels=8)
+    qnet.eval()  # evaluation: the given mask is used as is (no sensor dropout)
+    obs = obs_batch(4, v, qnet.uses_depth)
+    actions = torch.rand(4, 6)
+    for keep in subsets(v):
+        mask = torch.zeros(v, dtype=torch.bool)
+        mask[list(keep)] = True
+        qnet.zero_grad(set_to_none=True)
+        out = qnet(obs, actions, mask)
+        assert out.shape == (4,)
+        assert qnet(obs, torch.rand(4, 5, 6), mask).shape == (4, 5)
+        out.sum().backward()
+        for tower, params in tower_params(qnet).items():
+            used = bool(tower_views(name, tower, v) & set(keep))
+            norm = sum(float(p.grad.abs().sum()) if p.grad is not None else 0.0 for p in params)
+            assert (norm > 0) == used, (name, keep, tower, norm)
+
+
+@pytest.mark.parametrize("name", ["mv_towers", "mv_dropout", "mv_siamese", "mv_qagg"])
+def test_masked_views_are_ignored_not_zeroed(name):
+    # changing the images of a masked-out view changes nothing; feeding it as zeros would not be the same
+    qnet = build_qnetwork(name, 3, RES, embed_dim=16, channels=8).eval()
+    obs = obs_batch(3, 3, False)
+    other = {k: t.clone() for k, t in obs.items()}
+    other["rgb"][:, 2] = 255 - other["rgb"][:, 2]
+    a = torch.rand(3, 6)
+    mask = torch.tensor([True, True, False])
+    torch.testing.assert_close(qnet(obs, a, mask), qnet(other, a, mask))
+    per_sample = torch.tensor([[True, False, False], [False, True, True], [True, True, True]])
+    full = qnet(obs, a, per_sample)
+    for i in range(3):
+        torch.testing.assert_close(
+            full[i : i + 1], qnet({k: t[i : i + 1] for k, t in obs.items()}, a[i : i + 1], per_sample[i])
+        )
+
+
+def test_empty_mask_and_unknown_names_raise():
+    qnet = build_qnetwork("mv_towers", 3, RES, embed_dim=16, channels=8)
+    with pytest.raises(ValueError, match="keeps no view"):
+        qnet(obs_batch(2, 3, False), torch.rand(2, 6), torch.zeros(3, dtype=torch.bool))
+    with pytest.raises(ValueError, match="valid encoders are sv_shoulder, sv_rgbd, mv_towers"):
+        make_encoder("mv_magic", 3, RES)
+    with pytest.raises(ValueError, match="takes 1 to 1 views"):
+        make_encoder("sv_shoulder", 3, RES)
+
+
+def test_only_images_and_gripper_reach_the_network():
+    qnet = build_qnetwork("mv_towers", 3, RES, embed_dim=16, channels=8)
+    obs = obs_batch(2, 3, False)
+    obs["state"] = torch.zeros(2, 7)
+    with pytest.raises(ValueError, match="extra keys state"):
+        qnet(obs, torch.rand(2, 6))
+
+
+def test_sensor_dropout_masks_uniform_over_nonempty_subsets():
+    masks = sample_view_masks(70_000, 3, torch.Generator().manual_seed(0))
+    assert masks.any(1).all()
+    codes = (masks.long() * torch.tensor([1, 2, 4])).sum(1).numpy()
+    counts = np.bincount(codes, minlength=8)
+    assert counts[0] == 0
+    # 7 cells, expected 10000 each; chi-square with 6 degrees of freedom
+    p = stats.chisquare(counts[1:]).pvalue
+    assert p > 1e-3, counts
+
+
+def test_dropout_only_in_training_mode():
+    qnet = build_qnetwork("mv_dropout", 3, RES, embed_dim=16, channels=8)
+    obs, a = obs_batch(64, 3, False), torch.rand(64, 6)
+    qnet.eval()
+    torch.testing.assert_close(qnet(obs, a), qnet(obs, a))
+    qnet.train()
+    torch.manual_seed(0)
+    x = qnet(obs, a)
+    torch.manual_seed(1)
+    assert not torch.allclose(x, qnet(obs, a))

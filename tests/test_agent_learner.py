@@ -1,0 +1,101 @@
+"""Learner: checkpoint round trips and deterministic resume on fixed replay contents."""
+
+import io
+
+import numpy as np
+import pytest
+import torch
+
+from mv_maniskill.agents import (
+    CEMSampler,
+    EpisodeReplay,
+    Learner,
+    LearnerConfig,
+    build_qnetwork,
+    set_deterministic,
+)
+from mv_maniskill.agents.collect import QPolicy
+from mv_maniskill.agents.networks import obs_to_tensors
+from mv_maniskill.synthetic import record_demos
+
+VIEWS = ("shoulder", "left", "right")
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread: faster for these tiny networks on a shared 2-core machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def make(seed: int, demos) -> tuple[Learner, EpisodeReplay]:
+    set_deterministic(seed)
+    q = build_qnetwork("mv_dropout", 3, 16, embed_dim=16, channels=8)
+    learner = Learner(q, LearnerConfig(batch_size=16, lag_every=25), CEMSampler(), seed=seed)
+    replay = EpisodeReplay(10, (3, 16, 16), 6, seed=seed)
+    replay.add_demos(demos, VIEWS)
+    return learner, replay
+
+
+def roundtrip(obj):
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    buf.seek(0)
+    return torch.load(buf, weights_only=False)
+
+
+def test_resume_gives_identical_weights(tmp_path):
+    # 200 updates straight vs 100 + save + load into fresh objects + 100 (fewer than 2k to stay fast)
+    demos = record_demos(tmp_path / "demos", 20, seed=0)
+    a, ra = make(0, demos)
+    for _ in range(200):
+        a.update(ra.sample(16))
+    b, rb = make(0, demos)
+    for _ in range(100):
+        b.update(rb.sample(16))
+    saved = roundtrip({"learner": b.state_dict(), "replay": rb.state_dict()})
+    torch.manual_seed(123)  # disturb the global RNG: the checkpoint must restore it
+    c, rc = make(5, demos)
+    c.load_state_dict(saved["learner"])
+    rc.load_state_dict(saved["replay"])
+    for _ in range(100):
+        c.update(rc.sample(16))
+    assert a.updates == c.updates == 200
+    for name in ("q", "target1", "target2"):
+        sa, sc = a.state_dict()[name], c.state_dict()[name]
+        for k in sa:
+            torch.testing.assert_close(sa[k], sc[k], rtol=0, atol=0, msg=f"{name}.{k}")
+
+
+def test_save_load_same_q_values_and_cem_actions(tmp_path):
+    demos = record_demos(tmp_path / "demos", 5, seed=1)
+    a, replay = make(0, demos)
+    for _ in range(5):
+        a.update(replay.sample(16))
+    b, _ = make(3, demos)
+    b.load_state_dict(roundtrip(a.state_dict()))
+    batch = replay.sample(8)
+    obs = obs_to_tensors(batch["obs"])
+    act = torch.as_tensor(batch["action"])
+    torch.testing.assert_close(a.q_values(obs, act), b.q_values(obs, act), rtol=0, atol=0)
+    pa = QPolicy(a.q, a.cem, torch.Generator().manual_seed(9))
+    pb = QPolicy(b.q, b.cem, torch.Generator().manual_seed(9))
+    xa, qa = pa.act(batch["obs"])
+    xb, qb = pb.act(batch["obs"])
+    np.testing.assert_array_equal(xa, xb)
+    np.testing.assert_array_equal(qa, qb)
+    # and a view subset works on the loaded net without rebuilding
+    pm = QPolicy(b.q, b.cem, torch.Generator().manual_seed(9), view_mask=[False, True, False])
+    assert pm.act(batch["obs"])[0].shape == (8, 6)
+
+
+def test_updates_reduce_loss_on_fixed_batch(tmp_path):
+    demos = record_demos(tmp_path / "demos", 10, seed=2)
+    learner, replay = make(0, demos)
+    batch = replay.sample(16)
+    first = learner.update(batch)["losses/td"]
+    for _ in range(30):
+        last = learner.update(batch)["losses/td"]
+    assert last < first

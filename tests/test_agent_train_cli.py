@@ -1,0 +1,122 @@
+"""End-to-end runs of mv-train on MVSynthetic-v0: a short run, resume, errors, kill and resume."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from mv_maniskill.cli.train import main
+from mv_maniskill.data import EpisodeDir
+from mv_maniskill.synthetic import record_demos
+
+TINY = [
+    "--task", "MVSynthetic-v0", "--encoder", "mv_dropout", "--num-envs", "2", "--embed-dim", "16",
+    "--channels", "8", "--synthetic-demos", "20", "--eval-episodes", "4", "--torch-threads", "1",
+    "--learner.batch-size", "16", "--learning-starts", "32", "--cem.num-samples", "16", "--cem.num-elites", "4", "--no-progress",
+]  # fmt: skip
+
+
+def ckpt(run: Path) -> dict:
+    return torch.load(run / "checkpoint.pt", weights_only=False)
+
+
+def check_folder(run: Path) -> int:
+    """Episode files are contiguous and readable, and no temporary file is left; returns their count."""
+    eps = EpisodeDir(run / "episodes")
+    idx = eps.indices()
+    assert idx == list(range(len(idx)))
+    for ep in eps:
+        assert ep["rgb"].shape[1:] == (3, 16, 16, 3)
+    assert not list(run.rglob(".*.tmp"))
+    return len(idx)
+
+
+def test_train_resume_and_errors(tmp_path, capsys):
+    record_demos(tmp_path / "demos", 10, seed=4)
+    args = TINY + ["--output-dir", str(tmp_path), "--run-name", "r", "--total-env-steps", "200"]
+    args += ["--demo-dir", str(tmp_path / "demos"), "--synthetic-demos", "0"]
+    assert main(args + ["--eval-interval", "100", "--checkpoint-interval", "100"]) == 0
+    run = tmp_path / "r"
+    first = ckpt(run)
+    assert first["env_steps"] >= 200 and first["learner"]["updates"] == first["env_steps"]
+    assert (run / "learning_curve.png").stat().st_size > 0
+    keys = {line.split(",")[2] for line in (run / "metrics.csv").read_text().splitlines()[1:]}
+    assert {"losses/td", "q/mean", "eval/success", "time/env_steps_per_s"} <= keys
+    assert json.loads((run / "config.json").read_text())["encoder"] == "mv_dropout"
+    capsys.readouterr()
+
+    resume = TINY + ["--eval-interval", "100", "--checkpoint-interval", "100", "--resume", str(run)]
+    resume += ["--demo-dir", str(tmp_path / "demos"), "--synthetic-demos", "0"]
+    assert main(resume + ["--total-env-steps", "300"]) == 0
+    second = ckpt(run)
+    assert second["env_steps"] >= 300 and second["learner"]["updates"] > first["learner"]["updates"]
+    assert second["episodes_written"] == check_folder(run) > first["episodes_written"]
+    steps = [int(line.split(",")[0]) for line in (run / "metrics.csv").read_text().splitlines()[1:]]
+    assert steps == sorted(steps) and steps[-1] == second["env_steps"]
+    capsys.readouterr()
+
+    assert main(TINY + ["--encoder", "mv_magic", "--output-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "unknown encoder 'mv_magic'" in err and "mv_qagg" in err
+
+    assert main(TINY + ["--task", "NoSuchTask-v0", "--output-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "NoSuchTask-v0" in err
+
+    assert main(TINY + ["--views", "shoulder", "top", "--output-dir", str(tmp_path)]) == 2
+    assert "unknown camera 'top'" in capsys.readouterr().err
+
+    assert main(resume + ["--seed", "3"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "does not match" in err and "seed (checkpoint 0, now 3)" in err
+
+    assert main(TINY + ["--resume", str(tmp_path / "nothing")]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_kill_and_resume(tmp_path):
+    run = tmp_path / "k"
+    cmd = [
+        sys.executable,
+        "-m",
+        "mv_maniskill.cli.train",
+        *TINY,
+        "--output-dir",
+        str(tmp_path),
+        "--run-name",
+        "k",
+    ]
+    cmd += ["--eval-interval", "100000", "--checkpoint-interval", "40"]
+    proc = subprocess.Popen(
+        [*cmd, "--total-env-steps", "100000"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    try:
+        deadline = time.time() + 120
+        seen = 0
+        while time.time() < deadline:
+            if (run / "checkpoint.pt").exists():
+                seen = ckpt(run)["env_steps"]
+                if seen >= 80:
+                    break
+            time.sleep(0.2)
+        assert seen >= 80, (
+            proc.stderr.read1().decode() if proc.poll() is not None else "no checkpoint in time"
+        )
+        time.sleep(0.3)  # land between checkpoints
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    before = ckpt(run)
+    target = before["env_steps"] + 60
+    out = subprocess.run(
+        [*cmd, "--resume", str(run), "--total-env-steps", str(target)], capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    after = ckpt(run)
+    assert after["env_steps"] >= target and after["learner"]["updates"] >= before["learner"]["updates"] + 60
+    assert after["episodes_written"] == check_folder(run)
