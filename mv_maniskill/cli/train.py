@@ -79,6 +79,9 @@ class TrainConfig:
     updates_per_step: float = 1.0
     """Gradient updates per collected transition."""
     learning_starts: int = 256
+    offline_updates: int = 0
+    """Gradient updates on the demonstration replay alone before the first online step (QT-Opt's
+    offline phase); online updates then continue at updates_per_step on top of these."""
     """Transitions in the replay (demonstrations included) before updates start."""
     seed: int = 0
     """Seed of everything (envs, networks, replay sampling, CEM, exploration)."""
@@ -169,7 +172,12 @@ def make_envs(cfg: TrainConfig, num_envs: int):
         raise UsageError(f"unknown task {cfg.task!r}: only {SYNTHETIC_TASK} is available ({e})") from None
     try:
         return make_vec_env(
-            cfg.task, num_envs, backend=cfg.backend, obs_mode=cfg.obs_mode, resolution=cfg.resolution
+            cfg.task,
+            num_envs,
+            backend=cfg.backend,
+            obs_mode=cfg.obs_mode,
+            resolution=cfg.resolution,
+            cameras=cfg.views,
         )
     except (ValueError, KeyError) as e:
         raise UsageError(f"cannot make task {cfg.task!r}: {e}") from None
@@ -330,6 +338,11 @@ class Trainer:
             seed=cfg.seed,
         )
         self.load_demos()
+        if cfg.offline_updates > 0 and len(self.replay) < cfg.learning_starts:
+            raise UsageError(
+                f"offline_updates needs at least learning_starts={cfg.learning_starts} demonstration transitions, "
+                f"the replay holds {len(self.replay)}; pass --demo-dir"
+            )
         self.log = MetricsLog(self.run_dir / "metrics.csv")
         self.env_steps = 0
         self.episodes_written = 0
@@ -414,6 +427,23 @@ class Trainer:
         self.envs.close()
         self.eval_envs.close()
 
+    def offline_phase(self) -> None:
+        """Updates on the demonstrations alone (resumable: it runs up to ``offline_updates`` in total)."""
+        from tqdm import tqdm
+
+        cfg = self.cfg
+        t0 = time.time()
+        metrics: dict[str, float] = {}
+        for _ in tqdm(
+            range(cfg.offline_updates - self.learner.updates),
+            desc="offline updates",
+            disable=not cfg.progress,
+        ):
+            metrics = self.learner.update(self.replay.sample(cfg.learner.batch_size))
+        metrics["time/offline_s"] = time.time() - t0
+        self.log.log(self.env_steps, self.learner.updates, metrics)
+        self.checkpoint()
+
     def run(self) -> dict[str, float]:
         """Train until ``total_env_steps``; returns the last evaluation's metrics."""
         from tqdm import tqdm
@@ -426,6 +456,8 @@ class Trainer:
         bar = tqdm(
             total=cfg.total_env_steps, initial=self.env_steps, disable=not cfg.progress, dynamic_ncols=True
         )
+        if self.learner.updates < cfg.offline_updates:
+            self.offline_phase()
         while self.env_steps < cfg.total_env_steps:
             for _, ep in self.collector.step():
                 self.replay.add(ep)
@@ -437,7 +469,9 @@ class Trainer:
             bar.update(new)
             t0 = time.time()
             metrics: dict[str, float] = {}
-            while len(self.replay) >= cfg.learning_starts and self.learner.updates < int(
+            while len(
+                self.replay
+            ) >= cfg.learning_starts and self.learner.updates < cfg.offline_updates + int(
                 cfg.updates_per_step * self.env_steps
             ):
                 metrics = self.learner.update(self.replay.sample(cfg.learner.batch_size))

@@ -1,0 +1,207 @@
+"""``mv-eval``: evaluate a trained agent on every subset of its cameras (the paper's Table I).
+
+Example::
+
+    mv-eval --run runs/MVStackLarge-v1__mv_dropout__0__20261212-230000 --episodes 50
+
+Loads ``checkpoint.pt`` of a run folder written by ``mv-train``, and for each non-empty subset of the
+views the agent was trained on (all views, each pair, each single view) runs greedy CEM episodes
+with the other views masked out (never replaced by blank images). Prints a Markdown table and writes
+``eval_subsets.csv`` and ``eval_subsets.png`` into the run folder (or ``--out``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+from tqdm import tqdm
+
+
+@dataclass
+class EvalConfig:
+    """Success rate of a trained agent on each subset of its camera views."""
+
+    run: Path
+    """Run folder written by mv-train (holds checkpoint.pt and config.json)."""
+    episodes: int = 50
+    """Greedy episodes per view subset."""
+    subsets: tuple[str, ...] = ()
+    """Subsets to evaluate, each as camera names joined by '+', e.g. shoulder+left (default: all non-empty subsets)."""
+    num_envs: int = 2
+    """Parallel environments."""
+    backend: str = "cpu"
+    """Simulation backend: cpu or gpu."""
+    seed: int = 2_000_000
+    """Seed of the evaluation episodes (the same for every subset, so subsets see the same scenes)."""
+    out: Path | None = None
+    """Folder for eval_subsets.csv / .png (default: the run folder)."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+def all_subsets(views: tuple[str, ...]) -> list[tuple[str, ...]]:
+    """Non-empty subsets of ``views``, largest first, each in the order of ``views`` (Table I's columns)."""
+    return [c for k in range(len(views), 0, -1) for c in itertools.combinations(views, k)]
+
+
+def parse_subsets(names: tuple[str, ...], views: tuple[str, ...]) -> list[tuple[str, ...]]:
+    if not names:
+        return all_subsets(views)
+    out = []
+    for name in names:
+        cams = tuple(c for c in name.split("+") if c)
+        for c in cams:
+            if c not in views:
+                raise ValueError(
+                    f"camera {c!r} in subset {name!r} was not seen in training; the agent's views are {', '.join(views)}"
+                )
+        if not cams:
+            raise ValueError(
+                f"empty subset {name!r}; give camera names joined by '+', e.g. {'+'.join(views)}"
+            )
+        out.append(tuple(v for v in views if v in cams))
+    return out
+
+
+def load_run(run: Path):
+    """(train config, Q-network with the run's latest weights) of a run folder."""
+    from mv_maniskill.agents import build_qnetwork
+    from mv_maniskill.cli.train import TrainConfig
+
+    path = run / "checkpoint.pt" if run.is_dir() else run
+    if not path.exists():
+        raise FileNotFoundError(f"no checkpoint at {path}; pass a run folder written by mv-train")
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(ckpt, dict) or "config" not in ckpt or "learner" not in ckpt:
+        raise ValueError(f"{path} is not an mv-train checkpoint (it lacks config and learner state)")
+    c = ckpt["config"]
+    cfg = TrainConfig(
+        task=c["task"],
+        encoder=c["encoder"],
+        views=tuple(c["views"]),
+        resolution=c["resolution"],
+        embed_dim=c["embed_dim"],
+        channels=c["channels"],
+    )
+    qnet = build_qnetwork(cfg.encoder, len(cfg.views), cfg.resolution, cfg.embed_dim, cfg.channels)
+    try:
+        qnet.load_state_dict(ckpt["learner"]["q"])
+    except RuntimeError as e:
+        raise ValueError(
+            f"checkpoint weights do not match encoder {cfg.encoder}: {str(e).splitlines()[0]}"
+        ) from None
+    return cfg, qnet, c, int(ckpt.get("env_steps", 0))
+
+
+def run(cfg: EvalConfig) -> list[dict]:
+    from mv_maniskill.agents.cem import CEMConfig, CEMSampler
+    from mv_maniskill.agents.collect import QPolicy, evaluate
+    from mv_maniskill.cli.train import make_envs
+    from mv_maniskill.data import atomic_write_bytes, atomic_write_text
+
+    if cfg.episodes < 1 or cfg.num_envs < 1:
+        raise ValueError(f"episodes and num_envs must be at least 1, got {cfg.episodes} and {cfg.num_envs}")
+    tcfg, qnet, raw, env_steps = load_run(cfg.run)
+    subsets = parse_subsets(cfg.subsets, tcfg.views)
+    tcfg.backend = cfg.backend
+    cem = CEMSampler(CEMConfig(**raw.get("cem", {})))
+    envs = make_envs(tcfg, min(cfg.num_envs, cfg.episodes))
+    rows = []
+    try:
+        bar = tqdm(subsets, desc="view subsets", disable=not cfg.progress)
+        for sub in bar:
+            bar.set_postfix_str("+".join(sub))
+            mask = [v in sub for v in tcfg.views]
+            policy = QPolicy(qnet, cem, torch.Generator().manual_seed(cfg.seed), view_mask=mask)
+            t = time.perf_counter()
+            m = evaluate(
+                envs, policy, list(range(len(tcfg.views))), cfg.episodes, tcfg.uses_depth, seed=cfg.seed
+            )
+            n = int(m["eval/episodes"])
+            p = m["eval/success"]
+            rows.append(
+                dict(
+                    views="+".join(sub),
+                    num_views=len(sub),
+                    episodes=n,
+                    success=p,
+                    stderr=float(np.sqrt(p * (1 - p) / n)),
+                    mean_return=m["eval/return"],
+                    mean_length=m["eval/length"],
+                    wall_s=time.perf_counter() - t,
+                )
+            )
+    finally:
+        envs.close()
+    out = cfg.out or (cfg.run if cfg.run.is_dir() else cfg.run.parent)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, list(rows[0]), lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(out / "eval_subsets.csv", buf.getvalue())
+    _plot(
+        rows,
+        out / "eval_subsets.png",
+        f"{tcfg.task} {tcfg.encoder} after {env_steps} env steps",
+        atomic_write_bytes,
+    )
+    print(
+        f"\n{tcfg.task}, encoder {tcfg.encoder}, {env_steps} env steps, {cfg.episodes} episodes per subset\n"
+    )
+    print("| views at runtime | success | episodes |")
+    print("|---|---:|---:|")
+    for r in rows:
+        print(f"| {r['views']} | {100 * r['success']:.1f} % ± {100 * r['stderr']:.1f} | {r['episodes']} |")
+    print(f"\nwrote {out / 'eval_subsets.csv'} and {out / 'eval_subsets.png'}")
+    return rows
+
+
+def _plot(rows: list[dict], path: Path, title: str, writer) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(1.2 * len(rows) + 2, 3.5))
+    x = np.arange(len(rows))
+    ax.bar(
+        x,
+        [100 * r["success"] for r in rows],
+        yerr=[100 * r["stderr"] for r in rows],
+        color="tab:blue",
+        capsize=3,
+    )
+    ax.set_xticks(x, [r["views"].replace("+", "\n+") for r in rows], fontsize=8)
+    ax.set_ylabel("success (%)")
+    ax.set_ylim(0, 100)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    writer(path, lambda f: f.write(buf.getvalue()))
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .common import USER_ERRORS
+
+    cfg = tyro.cli(EvalConfig, args=argv)
+    try:
+        run(cfg)
+    except (*USER_ERRORS, MemoryError) as e:
+        print(f"mv-eval: error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,57 @@
+"""mv-eval: a trained run evaluated on every subset of its views."""
+
+import csv
+
+import pytest
+
+from mv_maniskill.cli.evaluate import all_subsets, main, parse_subsets
+from mv_maniskill.cli.train import main as train_main
+
+TINY = [
+    "--task", "MVSynthetic-v0", "--encoder", "mv_dropout", "--num-envs", "2", "--embed-dim", "16",
+    "--channels", "8", "--synthetic-demos", "20", "--eval-episodes", "4", "--torch-threads", "1",
+    "--learner.batch-size", "16", "--learning-starts", "32", "--cem.num-samples", "16", "--cem.num-elites", "4",
+    "--no-progress", "--total-env-steps", "100", "--eval-interval", "100", "--checkpoint-interval", "100",
+]  # fmt: skip
+
+
+def test_subsets_are_table_one_columns():
+    subs = all_subsets(("shoulder", "left", "right"))
+    assert subs == [
+        ("shoulder", "left", "right"),
+        ("shoulder", "left"),
+        ("shoulder", "right"),
+        ("left", "right"),
+        ("shoulder",),
+        ("left",),
+        ("right",),
+    ]
+    assert parse_subsets(("right+shoulder",), ("shoulder", "left", "right")) == [("shoulder", "right")]
+    with pytest.raises(ValueError, match="'top' .* the agent's views are shoulder, left, right"):
+        parse_subsets(("top",), ("shoulder", "left", "right"))
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    assert train_main(TINY + ["--output-dir", str(out), "--run-name", "r"]) == 0
+    return out / "r"
+
+
+def test_eval_writes_one_row_per_subset(run_dir, capsys):
+    assert main(["--run", str(run_dir), "--episodes", "4", "--no-progress"]) == 0
+    rows = list(csv.DictReader((run_dir / "eval_subsets.csv").open()))
+    assert [r["views"] for r in rows] == ["+".join(s) for s in all_subsets(("shoulder", "left", "right"))]
+    for r in rows:
+        assert int(r["episodes"]) == 4 and 0.0 <= float(r["success"]) <= 1.0
+        assert 1 <= float(r["mean_length"]) <= 4  # the synthetic task allows at most 4 steps
+    assert (run_dir / "eval_subsets.png").stat().st_size > 1000
+    assert "| shoulder+left+right |" in capsys.readouterr().out
+
+
+def test_eval_errors_are_one_line(run_dir, tmp_path, capsys):
+    assert main(["--run", str(tmp_path / "nope"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("mv-eval: error: no checkpoint at") and "\n" not in err
+    assert main(["--run", str(run_dir), "--subsets", "shoulder+top", "--no-progress"]) == 2
+    assert "was not seen in training" in capsys.readouterr().err
