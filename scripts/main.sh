@@ -1,8 +1,28 @@
 #!/usr/bin/env bash
-# Set everything up (idempotent) and run the main job on a small default.
-# Usage: bash scripts/main.sh
+# Set everything up (idempotent), then run the main job on a small default:
+#   1. render the three camera views of every task (outputs/demo/views.png) and time a random policy;
+#   2. collect 20 demonstration episodes of MVStackLarge-v1 with the scripted demonstrator;
+#   3. train QT-Opt with the mv_dropout encoder for a few hundred steps (offline phase, then online);
+#   4. evaluate it on every subset of the three cameras (the paper's Table I layout).
+# A second run reuses what the first wrote (collection and training resume).
+# Usage: bash scripts/main.sh            (larger: edit STEPS / DEMOS / EVAL_EPISODES below or use the CLIs)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export LP_NUM_THREADS="${LP_NUM_THREADS:-1}"
-.venv/bin/mv-demo --out outputs/demo
+B=.venv/bin
+TASK=MVStackLarge-v1
+DEMOS="${DEMOS:-20}"
+STEPS="${STEPS:-600}"
+EVAL_EPISODES="${EVAL_EPISODES:-4}"
+RUN=outputs/main__${TASK}__mv_dropout
+
+$B/mv-demo --out outputs/demo --steps 200
+$B/mv-collect --task "$TASK" --out outputs/demos_$TASK --episodes "$DEMOS" --policy demo --no-depth
+TRAIN=(--task "$TASK" --encoder mv_dropout --demo-dir "outputs/demos_$TASK" --num-envs 2
+       --total-env-steps "$STEPS" --offline-updates 200 --eval-interval "$STEPS" --eval-episodes 4
+       --checkpoint-interval 200 --output-dir outputs --run-name "$(basename "$RUN")")
+if [ -f "$RUN/checkpoint.pt" ]; then TRAIN+=(--resume "$RUN"); fi
+$B/mv-train "${TRAIN[@]}"
+$B/mv-eval --run "$RUN" --episodes "$EVAL_EPISODES"
+echo "[main] views: outputs/demo/views.png; run: $RUN (learning_curve.png, metrics.csv, eval_subsets.png)"
