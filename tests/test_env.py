@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
-from mani_skill.utils.structs.pose import Pose
+from helpers import put
 
 import mv_maniskill  # noqa: F401
 from mv_maniskill import interface as itf
@@ -146,10 +146,8 @@ def test_place_in_bin_raises_when_it_cannot():
 
 def _place(env, left_xyz, right_xyz):
     u = env.unwrapped
-    for blk, p in ((u.left_block, left_xyz), (u.right_block, right_xyz)):
-        blk.set_pose(Pose.create_from_pq(p=torch.tensor([p], dtype=torch.float32)))
-        blk.set_linear_velocity(torch.zeros(1, 3))
-        blk.set_angular_velocity(torch.zeros(1, 3))
+    put(u.left_block, left_xyz)
+    put(u.right_block, right_xyz)
 
 
 @pytest.mark.parametrize(

@@ -9,13 +9,11 @@ import numpy as np
 import pytest
 import sapien
 import torch
-from mani_skill.utils.structs.pose import Pose
+from helpers import put, settle
 
 import mv_maniskill  # noqa: F401  (registers the tasks)
 from mv_maniskill import scene as sc
 from mv_maniskill.tasks import insertion as ins
-
-HOLD_OPEN = np.array([0, 0, 0, 1, 0, 0], np.float32)  # stay still, gripper open
 
 
 @pytest.fixture(scope="module")
@@ -23,20 +21,6 @@ def env():
     e = gym.make("MVInsertion-v1", obs_mode="state")
     yield e
     e.close()
-
-
-def put(actor, xyz, yaw: float = 0.0) -> None:
-    q = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-    actor.set_pose(Pose.create_from_pq(p=torch.tensor([xyz], dtype=torch.float32), q=torch.tensor([q])))
-    actor.set_linear_velocity(torch.zeros(1, 3))
-    actor.set_angular_velocity(torch.zeros(1, 3))
-
-
-def settle(env, steps: int = 15) -> dict:
-    """Let the hand-placed objects come to rest (1.5 s), then judge the state."""
-    for _ in range(steps):
-        env.step(HOLD_OPEN)
-    return {k: bool(v[0]) for k, v in env.unwrapped.evaluate().items()}
 
 
 def seat(env, dy: float = 0.0) -> list[float]:

@@ -6,14 +6,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
-from mani_skill.utils.structs.pose import Pose
+from helpers import put, settle
 
 import mv_maniskill  # noqa: F401  (registers the tasks)
 from mv_maniskill import scene as sc
 from mv_maniskill.scene import PlacementError, grasp_room, place_with_retries
 from mv_maniskill.tasks.stack_small import HALF, PLACEMENT_MARGIN
-
-HOLD_OPEN = np.array([0, 0, 0, 1, 0, 0], np.float32)  # stay still, gripper open
 
 
 @pytest.fixture(scope="module")
@@ -21,19 +19,6 @@ def env():
     e = gym.make("MVStackSmall-v1", obs_mode="state")
     yield e
     e.close()
-
-
-def put(block, xyz) -> None:
-    block.set_pose(Pose.create_from_pq(p=torch.tensor([xyz], dtype=torch.float32)))
-    block.set_linear_velocity(torch.zeros(1, 3))
-    block.set_angular_velocity(torch.zeros(1, 3))
-
-
-def settle(env, steps: int = 15) -> dict:
-    """Let the hand-placed blocks come to rest (1.5 s), then judge the state."""
-    for _ in range(steps):
-        env.step(HOLD_OPEN)
-    return {k: bool(v[0]) for k, v in env.unwrapped.evaluate().items()}
 
 
 def test_block_on_block_in_left_bin_is_success(env):
