@@ -3,7 +3,7 @@
 Prints a table of steps/s (zero-displacement actions, auto-reset off; resets excluded). Run on an
 otherwise idle machine:
 
-    .venv/bin/python scripts/bench_env.py --steps 300
+    .venv/bin/python scripts/bench_env.py
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def bench_vector(name: str, resolution: int, steps: int, workers: int) -> float:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--steps", type=int, default=1000)
     p.add_argument("--resolutions", type=int, nargs="+", default=[64, 128])
     p.add_argument("--stock-steps", type=int, default=60, help="steps for the (slow) stock env")
     args = p.parse_args()
