@@ -20,6 +20,14 @@ TASK = "MVInsertion-v1"
 SMALL = ["--task", TASK, "--resolution", "16", "--no-progress"]
 
 
+def exit_code(main, argv) -> int:
+    """Exit code of a CLI ``main``: its return value, or the code of the SystemExit that tyro raises for bad flags."""
+    try:
+        return main(argv)
+    except SystemExit as e:
+        return e.code
+
+
 def run_collect(out: Path, *extra: str) -> None:
     collect.main([*SMALL, "--out", str(out), *extra])
 
@@ -80,9 +88,11 @@ def test_append_keeps_what_was_written_and_refuses_other_settings(tmp_path, caps
     ep = folder.read(2)
     assert int(ep["seed"]) == 2 and "depth" not in ep and ep["rgb"].shape[1] == 2
     capsys.readouterr()
-    with pytest.raises(SystemExit) as exc:  # same folder, other resolution
-        collect.main(["--task", TASK, "--resolution", "24", "--no-progress", "--out", str(out), "--no-depth"])
-    assert exc.value.code == 2
+    # same folder, other resolution
+    code = exit_code(
+        collect.main, ["--task", TASK, "--resolution", "24", "--no-progress", "--out", str(out), "--no-depth"]
+    )
+    assert code == 2
     err = capsys.readouterr().err.strip()
     assert "another configuration" in err and "resolution" in err and len(err.splitlines()) == 1
     assert EpisodeDir(out).indices() == [0, 1, 2]
@@ -99,9 +109,7 @@ def test_append_keeps_what_was_written_and_refuses_other_settings(tmp_path, caps
     ],
 )
 def test_bad_input_is_one_line_on_stderr_and_exit_code_2(tmp_path, capsys, argv, message):
-    with pytest.raises(SystemExit) as exc:
-        collect.main(["--out", str(tmp_path / "d"), "--no-progress", *argv])
-    assert exc.value.code == 2
+    assert exit_code(collect.main, ["--out", str(tmp_path / "d"), "--no-progress", *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1 and "Traceback" not in err
     assert not (tmp_path / "d").exists()
@@ -142,6 +150,4 @@ def test_scripted_eval_prints_a_table(capsys):
     )
     out = capsys.readouterr().out
     assert "| MVStackLarge-v1 | oracle | 3 | 100 % ± 0 (3/3) |" in out
-    with pytest.raises(SystemExit) as exc:
-        scripted_eval.main(["--tasks", "MVNope-v1", "--episodes", "3"])
-    assert exc.value.code == 2
+    assert exit_code(scripted_eval.main, ["--tasks", "MVNope-v1", "--episodes", "3"]) == 2

@@ -14,7 +14,6 @@ Example::
 from __future__ import annotations
 
 import json
-import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -129,21 +128,20 @@ def collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None =
     return summary
 
 
-def main(argv: list[str] | None = None) -> None:
-    try:
-        cfg = tyro.cli(CollectConfig, args=argv, description=__doc__.split("\n\n")[0])
+def main(argv: list[str] | None = None) -> int:
+    from .common import run_cli
+
+    cfg = tyro.cli(CollectConfig, args=argv, description=__doc__.split("\n\n")[0])
+
+    def go() -> None:
         validate(cfg)
         s = collect(cfg)
-    except ValueError as err:
-        print(f"mv-collect: error: {err}", file=sys.stderr)
-        raise SystemExit(2) from None
-    except KeyboardInterrupt:
-        print(f"mv-collect: interrupted; every finished episode is in {cfg.out}", file=sys.stderr)
-        raise SystemExit(130) from None
-    print(
-        f"wrote {s['written']} episodes ({s['successes']} successes) to {s['out']}; it holds {s['held']} episodes"
-    )
+        print(
+            f"wrote {s['written']} episodes ({s['successes']} successes) to {s['out']}; it holds {s['held']} episodes"
+        )
+
+    return run_cli("mv-collect", go, interrupted=f"interrupted; every finished episode is in {cfg.out}")
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -1,24 +1,24 @@
-"""Shared command-line plumbing: one-line errors instead of tracebacks."""
+"""Shared command-line plumbing: a user error is one line on stderr and exit code 2, never a traceback."""
 
 from __future__ import annotations
 
 import sys
 from collections.abc import Callable
-from typing import TypeVar
 
-T = TypeVar("T")
+USER_ERRORS: tuple[type[BaseException], ...] = (ValueError, FileNotFoundError, FileExistsError, MemoryError)
+"""Exceptions that mean bad input (unknown task, camera, encoder, path, a checkpoint that does not
+match, not enough memory); anything else is a bug and keeps its traceback."""
 
-USER_ERRORS = (ValueError, FileNotFoundError, FileExistsError, KeyError, RuntimeError)
 
-
-def run_cli(fn: Callable[[], T]) -> T:
-    """Run ``fn``; a user error (bad task, camera, path, mismatched checkpoint) exits 2 with one line."""
+def run_cli(prog: str, fn: Callable[[], object], interrupted: str = "interrupted") -> int:
+    """Run ``fn`` and return the exit code: 0, 2 for a user error (one line), 130 on Ctrl-C."""
     try:
-        return fn()
+        fn()
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        raise SystemExit(130) from None
+        print(f"{prog}: {interrupted}", file=sys.stderr)
+        return 130
     except USER_ERRORS as e:
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        print(f"error: {msg}", file=sys.stderr)
-        raise SystemExit(2) from None
+        lines = str(e).strip().splitlines()
+        print(f"{prog}: error: {lines[0] if lines else type(e).__name__}", file=sys.stderr)
+        return 2
+    return 0

@@ -98,12 +98,12 @@ def run(cfg: DemoConfig) -> dict[str, float]:
     return speeds
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     from .common import run_cli
 
-    cfg = tyro.cli(DemoConfig)
-    run_cli(lambda: run(cfg))
+    cfg = tyro.cli(DemoConfig, args=argv)
+    return run_cli("mv-demo", lambda: run(cfg))
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -15,7 +15,6 @@ from __future__ import annotations
 import csv
 import io
 import itertools
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -192,15 +191,10 @@ def _plot(rows: list[dict], path: Path, title: str, writer) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .common import USER_ERRORS
+    from .common import run_cli
 
     cfg = tyro.cli(EvalConfig, args=argv)
-    try:
-        run(cfg)
-    except (*USER_ERRORS, MemoryError) as e:
-        print(f"mv-eval: error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
-        return 2
-    return 0
+    return run_cli("mv-eval", lambda: run(cfg))
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ Example::
 from __future__ import annotations
 
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from typing import Literal
@@ -93,23 +92,24 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> None:
-    try:
-        cfg = tyro.cli(ScriptedEvalConfig, args=argv, description=__doc__.split("\n\n")[0])
-        from mv_maniskill import TASKS
+def main(argv: list[str] | None = None) -> int:
+    from mv_maniskill import TASKS
 
+    from .common import run_cli
+
+    cfg = tyro.cli(ScriptedEvalConfig, args=argv, description=__doc__.split("\n\n")[0])
+
+    def go() -> None:
         bad = [t for t in cfg.tasks if t not in TASKS]
         if bad:
             raise ValueError(f"unknown task {bad[0]!r}; tasks are {', '.join(TASKS)}")
         cfg.noise.check()
         if cfg.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {cfg.episodes}")
-        rows = evaluate(cfg)
-    except ValueError as err:
-        print(f"mv-scripted-eval: error: {err}", file=sys.stderr)
-        raise SystemExit(2) from None
-    print(format_table(rows))
+        print(format_table(evaluate(cfg)))
+
+    return run_cli("mv-scripted-eval", go)
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

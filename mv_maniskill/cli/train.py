@@ -45,7 +45,7 @@ RESUMABLE_CHANGES = frozenset(
 """Config fields that may differ between a checkpoint and the run resuming it."""
 
 
-class UsageError(Exception):
+class UsageError(ValueError):
     """A user mistake reported as one line on stderr with exit code 2."""
 
 
@@ -500,27 +500,24 @@ class Trainer:
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point ``mv-train``."""
+    from mv_maniskill.cli.common import run_cli
+
     cfg = tyro.cli(TrainConfig, args=argv)
-    try:
+
+    def go() -> None:
         trainer = Trainer(cfg)
-    except (UsageError, MemoryError, ValueError) as e:
-        print(f"mv-train: error: {e}", file=sys.stderr)
-        return 2
-    try:
-        last = trainer.run()
-    finally:
-        trainer.close()
-    print(
-        json.dumps(
-            {
-                "run_dir": str(trainer.run_dir),
-                "env_steps": trainer.env_steps,
-                "updates": trainer.learner.updates,
-                **last,
-            }
-        )
-    )
-    return 0
+        try:
+            last = trainer.run()
+        finally:
+            trainer.close()
+        summary = {
+            "run_dir": str(trainer.run_dir),
+            "env_steps": trainer.env_steps,
+            "updates": trainer.learner.updates,
+        }
+        print(json.dumps({**summary, **last}))
+
+    return run_cli("mv-train", go)
 
 
 if __name__ == "__main__":
