@@ -46,35 +46,29 @@ def _make(name: str, resolution: int):
     return _make_mv(resolution) if name == "mv" else _make_stock(resolution)
 
 
-def bench_single(name: str, resolution: int, steps: int) -> float:
-    env = _make(name, resolution)
+def _steps_per_s(env, steps: int, envs_per_step: int = 1, warmup: int = 10) -> float:
+    """Env transitions per second over ``steps`` zero actions after ``warmup`` untimed ones; closes ``env``."""
     env.reset(seed=0)
     a = np.zeros(env.action_space.shape, np.float32)
-    for _ in range(10):
+    for _ in range(warmup):
         env.step(a)
     t = time.perf_counter()
     for _ in range(steps):
         env.step(a)
     dt = time.perf_counter() - t
     env.close()
-    return steps / dt
+    return steps * envs_per_step / dt
+
+
+def bench_single(name: str, resolution: int, steps: int) -> float:
+    return _steps_per_s(_make(name, resolution), steps)
 
 
 def bench_vector(name: str, resolution: int, steps: int, workers: int) -> float:
     from functools import partial
 
     fns = [partial(_make, name, resolution) for _ in range(workers)]
-    env = gym.vector.AsyncVectorEnv(fns, context="forkserver")
-    env.reset(seed=0)
-    a = np.zeros(env.action_space.shape, np.float32)
-    for _ in range(10):
-        env.step(a)
-    t = time.perf_counter()
-    for _ in range(steps):
-        env.step(a)
-    dt = time.perf_counter() - t
-    env.close()
-    return steps * workers / dt
+    return _steps_per_s(gym.vector.AsyncVectorEnv(fns, context="forkserver"), steps, workers)
 
 
 def main() -> None:

@@ -238,6 +238,12 @@ class MVBinEnv(BaseEnv):
             dim=1,
         )
 
+    def on_top_of(self, block: Actor, half: float) -> torch.Tensor:
+        """(N, 3) where a cube of half edge ``half`` rests centred on top of ``block`` (same size)."""
+        p = block.pose.p.clone()
+        p[:, 2] += 2 * half
+        return p
+
     def stacked_in_bin(self, blocks: list[Actor], half: float, name: str = "left") -> torch.Tensor:
         """(N,) bool: two of ``blocks`` are in bin ``name``, one resting on its floor and one on top of it,
         the top one released (not held by the gripper) and at rest."""

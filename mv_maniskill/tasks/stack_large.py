@@ -54,9 +54,7 @@ class MVStackLargeEnv(MVBinEnv):
 
     def oracle_targets(self):
         """Privileged (pick, place) tool positions for the scripted policies: the right block, and the spot 5 cm above the left block."""
-        place = self.left_block.pose.p.clone()
-        place[:, 2] += 2 * HALF
-        return self.oracle_held(), place
+        return self.oracle_held(), self.on_top_of(self.left_block, HALF)
 
     def _privileged_state(self):
         return dict(

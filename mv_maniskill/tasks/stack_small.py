@@ -82,9 +82,7 @@ class MVStackSmallEnv(MVBinEnv):
     def oracle_targets(self):
         """Privileged (pick, place) tool positions for the scripted policies: the freest right block, and
         the spot 3.8 cm above the left block."""
-        place = self.left_block.pose.p.clone()
-        place[:, 2] += 2 * HALF
-        return self.oracle_held(), place
+        return self.oracle_held(), self.on_top_of(self.left_block, HALF)
 
     def _privileged_state(self):
         return dict(
