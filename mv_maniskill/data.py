@@ -11,6 +11,7 @@ key        shape                    dtype
 ========== ======================== =========
 rgb        (T+1, V, H, W, 3)        uint8
 depth      (T+1, V, H, W, 1)        uint16    (only when recorded)
+state      (T+1, D)                 float32   (instead of rgb: privileged state, diagnosis only)
 gripper    (T+1, 1)                 float32
 action     (T, 6)                   float32
 reward     (T,)                     float32
@@ -32,7 +33,18 @@ from typing import Any
 
 import numpy as np
 
-EPISODE_KEYS = ("rgb", "depth", "gripper", "action", "reward", "terminated", "truncated", "success", "seed")
+EPISODE_KEYS = (
+    "rgb",
+    "depth",
+    "state",
+    "gripper",
+    "action",
+    "reward",
+    "terminated",
+    "truncated",
+    "success",
+    "seed",
+)
 _EP_RE = re.compile(r"^episode_(\d{6})\.npz$")
 
 
@@ -59,11 +71,16 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
 
 def validate_episode(ep: dict[str, Any]) -> None:
     """Raise ``ValueError`` if ``ep`` does not follow the episode format above."""
-    for k in ("rgb", "gripper", "action", "reward", "terminated", "truncated", "success"):
+    for k in ("gripper", "action", "reward", "terminated", "truncated", "success"):
         if k not in ep:
             raise ValueError(f"episode lacks {k!r}; an episode needs {', '.join(EPISODE_KEYS)}")
     t = len(ep["action"])
-    if ep["rgb"].dtype != np.uint8 or ep["rgb"].ndim != 5 or len(ep["rgb"]) != t + 1:
+    if "rgb" not in ep:
+        if "state" not in ep:
+            raise ValueError("episode lacks 'rgb' (or 'state'); an episode needs its observations")
+        if ep["state"].ndim != 2 or len(ep["state"]) != t + 1:
+            raise ValueError(f"episode state must be (T+1, D) with T={t}, got {ep['state'].shape}")
+    elif ep["rgb"].dtype != np.uint8 or ep["rgb"].ndim != 5 or len(ep["rgb"]) != t + 1:
         raise ValueError(
             f"episode rgb must be uint8 (T+1, V, H, W, 3) with T={t}, got {ep['rgb'].dtype} {ep['rgb'].shape}"
         )

@@ -11,7 +11,8 @@ Nothing else about the state is observed: no joint angles, no object poses, no c
 
 Action: float32 ``(6,)`` = ``[dx, dy, dz, open, close, terminate]``.
 ``dx, dy, dz`` in ``[-1, 1]`` are scaled by ``max_step`` metres (end-effector displacement in the
-robot base frame); ``open``, ``close`` and ``terminate`` in ``[0, 1]`` are binary commands, on when
+robot base frame), cut where it would leave the workspace box (``mv_maniskill.scene.WORKSPACE_LOW`` /
+``WORKSPACE_HIGH``); ``open``, ``close`` and ``terminate`` in ``[0, 1]`` are binary commands, on when
 ``> 0.5``. Open and close both on (or both off) leaves the gripper as it is. ``terminate`` ends the
 episode (``terminated=True``) and success is judged then.
 
@@ -30,9 +31,20 @@ ACTION_HIGH = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
 OPEN, CLOSE, TERMINATE = 3, 4, 5
 """Indices of the binary commands in the action vector."""
 
-DEFAULT_STEP_PENALTY = 0.05
-DEFAULT_MAX_STEP = 0.05
-"""Metres of end-effector displacement per unit of action."""
+DEFAULT_STEP_PENALTY = 0.005
+"""Reward paid every step. Chosen together with :data:`DEFAULT_GAMMA` (see there)."""
+DEFAULT_GAMMA = 0.98
+"""The learner's discount. The paper gives neither number; QT-Opt's grasping used gamma 0.9 and a
+penalty of 0.05, which with targets clipped to [0, 1] carry value only about 10 steps back from a
+success (``V_k = max(0, -p + gamma V_(k-1))`` is 0 from k = 11 on). The oracle needs 23-25 steps on
+these tasks (36-38 at a 5 cm ``max_step``), so we take gamma 0.98 and p 0.005: the oracle's discounted
+return from its first state is ``0.98^22 * 0.995 - 0.005 (1 - 0.98^22) / 0.02`` = 0.55 at 23 steps,
+and ``tests/test_horizon.py`` checks it is at least 0.3 on every task so that neither number can
+change without the other."""
+DEFAULT_MAX_STEP = 0.1
+"""Metres of end-effector displacement per unit of action. 10 cm (it was 5 cm) brings the oracle from
+36 to about 23 steps on Stacking I, so every step carries more of the value to learn; small moves stay
+possible (the action is continuous), and the oracle's slow final approach is given in metres."""
 
 
 def camera_indices(names: list[str] | tuple[str, ...], available: tuple[str, ...] = CAMERAS) -> list[int]:

@@ -28,6 +28,11 @@ BIN_WALL = 0.01
 BIN_WALL_HEIGHT = 0.07
 BIN_NOISE = (0.025, 0.05, 0.05)
 """Half-widths of the uniform per-episode bin position noise in x, y, z (the paper's values)."""
+WORKSPACE_LOW = (0.28, -0.42, 0.02)
+WORKSPACE_HIGH = (0.72, 0.42, 0.45)
+"""The box (m) the paper's action keeps the tool in: both bins with their noise, and the carrying
+height, as QT-Opt keeps its gripper in the bin's workspace. A displacement that would leave it is cut
+at its wall, so no policy wanders where no camera looks and no data exists."""
 BIN_COLOR = (0.55, 0.42, 0.3, 1.0)
 FLOOR_COLOR = (0.82, 0.82, 0.8, 1.0)
 
@@ -198,9 +203,15 @@ class CameraSpec:
 
 
 CAMERA_SPECS: dict[str, CameraSpec] = {
-    "shoulder": CameraSpec(eye=(0.0, 0.3, 1.25), target=(0.5, 0.0, 0.1)),
-    "left": CameraSpec(eye=(0.4, 0.9, 0.65), target=(0.5, 0.0, 0.1)),
-    "right": CameraSpec(eye=(0.4, -0.9, 0.65), target=(0.5, 0.0, 0.1)),
+    # Aimed (eye, look-at, field of view) by a search over the projections of the bins and of 5 cm
+    # blocks, so that with the paper's bin and camera noise the two bins fill most of each image and
+    # a block spans at least 5 pixels at 64x64 (tests/test_framing.py measures it through the
+    # cameras' own matrices). Over the shoulder: above and behind the robot's left shoulder; left:
+    # higher and further left, close to the shoulder view as in the paper; right: in front and to
+    # the right, looking back across both bins.
+    "shoulder": CameraSpec(eye=(0.14, 0.37, 0.94), target=(0.47, 0.07, 0.21), fov=0.75),
+    "left": CameraSpec(eye=(0.12, 0.77, 1.01), target=(0.48, 0.13, 0.15), fov=0.53),
+    "right": CameraSpec(eye=(0.72, -0.94, 0.62), target=(0.5, -0.15, 0.13), fov=0.46),
 }
 UNIFORM_HALF_WIDTH_PER_STD = math.sqrt(3.0)
 """A uniform distribution U(-a, a) has standard deviation a / sqrt(3)."""

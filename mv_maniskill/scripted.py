@@ -57,8 +57,8 @@ class OracleConfig:
     """A phase that has not reached its waypoint after this many steps moves on anyway."""
     final_height: float = 0.03
     """Height (m) above a pick or place target within which the descent slows down."""
-    final_speed: float = 0.3
-    """Largest displacement action (1 = ``max_step`` per step) in that last part of a descent: a fast
+    final_speed: float = 0.015
+    """Largest displacement (m per step) in that last part of a descent: a fast
     stop there overshoots, and a block gripped off-centre swings in the fingers."""
 
 
@@ -141,7 +141,7 @@ class PickPlaceOracle:
         slow = descending & (tcp[:, 2] - wp[:, 2] < self.cfg.final_height + max_step)
         # the step that would enter the last final_height metres is cut to end at its top
         room = np.maximum(tcp[:, 2] - wp[:, 2] - self.cfg.final_height, 0.0) / max_step
-        lim = np.where(slow, np.maximum(self.cfg.final_speed, room), 1.0)[:, None]
+        lim = np.where(slow, np.maximum(self.cfg.final_speed / max_step, room), 1.0)[:, None]
         return np.clip(d, -lim, lim)
 
     def act(self, env) -> np.ndarray:
@@ -320,6 +320,14 @@ def _first(x) -> np.ndarray:
     return np.asarray(x)
 
 
+def _keep_obs(obs) -> dict[str, np.ndarray]:
+    """One env's observation as numpy; a flat state observation (gripper bit first) becomes a dict."""
+    if isinstance(obs, dict):
+        return {k: _first(v) for k, v in obs.items()}
+    state = _first(obs).astype(np.float32)
+    return {"state": state, "gripper": state[:1].copy()}
+
+
 @dataclass
 class Episode:
     """One rolled-out episode: per-step arrays (numpy, env dimension removed) and its outcome."""
@@ -339,8 +347,12 @@ class Episode:
     def to_arrays(self) -> dict[str, np.ndarray]:
         """The episode in the :mod:`mv_maniskill.data` format (needs image observations)."""
         obs = self.observations
+        if "rgb" in obs[0]:
+            frames = {"rgb": np.stack([o["rgb"] for o in obs]).astype(np.uint8)}
+        else:  # a state episode (obs_mode="state"), for the state_mlp diagnosis
+            frames = {"state": np.stack([o["state"] for o in obs]).astype(np.float32)}
         ep = {
-            "rgb": np.stack([o["rgb"] for o in obs]).astype(np.uint8),
+            **frames,
             "gripper": np.stack([o["gripper"] for o in obs]).astype(np.float32).reshape(len(obs), 1),
             "action": np.stack(self.actions).astype(np.float32),
             "reward": np.asarray(self.rewards, np.float32),
@@ -363,7 +375,7 @@ def run_episode(
     obs, _ = env.reset(seed=seed)
     policy.reset(seed=seed)
     ep = Episode(seed=seed)
-    keep = (lambda o: {k: _first(v) for k, v in o.items()}) if record else (lambda o: {})
+    keep = _keep_obs if record else (lambda o: {})
     if record:
         ep.observations.append(keep(obs))
     info: dict = {}

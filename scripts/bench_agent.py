@@ -1,8 +1,12 @@
 """Benchmark the agent: learner updates/s and CEM action-selection latency, per encoder.
 
 Usage: .venv/bin/python scripts/bench_agent.py [--resolution 64] [--threads 1] [--repeats 5]
+                                               [--precision float32 bfloat16] [--encoders mv_dropout]
 
-Inputs are random uint8 images with 3 views (1 for sv_* encoders); numbers only, no asserts.
+Inputs are random uint8 images with 3 views (1 for sv_* encoders); the learner runs with its default
+recipe (n-step/MC-bound targets, conservative term, random shifts, enumerating CEM). The towers
+already get channels-last input (the NHWC images are permuted, not copied, to NCHW). Numbers only,
+no asserts.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ import torch
 
 from mv_maniskill.agents import ENCODERS, CEMSampler, Learner, LearnerConfig, build_qnetwork
 from mv_maniskill.agents.collect import QPolicy
-from mv_maniskill.agents.encoders import SINGLE_VIEW_ENCODERS
+from mv_maniskill.agents.encoders import PRIVILEGED_ENCODERS, SINGLE_VIEW_ENCODERS
 
 
 def fake_obs(n: int, v: int, res: int, depth: bool, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -33,8 +37,9 @@ def fake_batch(b: int, v: int, res: int, depth: bool, rng: np.random.Generator) 
         "obs": fake_obs(b, v, res, depth, rng),
         "next_obs": fake_obs(b, v, res, depth, rng),
         "action": rng.uniform(0, 1, (b, 6)).astype(np.float32),
-        "reward": np.full(b, -0.05, np.float32),
-        "terminated": rng.random(b) < 0.3,
+        "reward": np.full(b, -0.005, np.float32),
+        "discount": np.where(rng.random(b) < 0.3, 0.0, 0.98).astype(np.float32),
+        "mc_return": rng.uniform(0, 0.5, b).astype(np.float32),
     }
 
 
@@ -52,33 +57,42 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--precision", nargs="+", default=["float32", "bfloat16"])
+    p.add_argument("--encoders", nargs="+", default=None, help="default: every image encoder")
     args = p.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     rng = np.random.default_rng(0)
+    c = CEMSampler().config
     print(
-        f"resolution {args.resolution}, torch threads {torch.get_num_threads()}, device {args.device}, CEM 64x6x2"
+        f"resolution {args.resolution}, torch threads {torch.get_num_threads()}, device {args.device}, "
+        f"CEM {c.binary} {c.num_samples}x{c.num_elites}x{c.iterations}"
     )
     print(
-        f"{'encoder':<12} {'updates/s b32':>14} {'updates/s b128':>15} {'CEM ms 1 env':>13} {'2 envs':>8} {'8 envs':>8}"
+        f"{'encoder':<12} {'precision':<9} {'updates/s b32':>14} {'updates/s b128':>15} {'CEM ms 1 env':>13} {'2 envs':>8} {'8 envs':>8}"
     )
-    for name in ENCODERS:
+    names = args.encoders or [n for n in ENCODERS if n not in PRIVILEGED_ENCODERS]
+    for name in names:
         v = 1 if name in SINGLE_VIEW_ENCODERS else 3
-        qnet = build_qnetwork(name, v, args.resolution).to(args.device)
-        learner = Learner(qnet, LearnerConfig())
-        ups = []
-        for b in (32, 128):
-            batch = fake_batch(b, v, args.resolution, qnet.uses_depth, rng)
-            ups.append(1 / timed(lambda batch=batch, learner=learner: learner.update(batch), args.repeats))
-        policy = QPolicy(qnet, CEMSampler(), torch.Generator().manual_seed(0))
-        lat = []
-        for n in (1, 2, 8):
-            obs = fake_obs(n, v, args.resolution, qnet.uses_depth, rng)
-            lat.append(1000 * timed(lambda obs=obs, policy=policy: policy.act(obs), args.repeats))
-        print(
-            f"{name:<12} {ups[0]:>14.1f} {ups[1]:>15.1f} {lat[0]:>13.1f} {lat[1]:>8.1f} {lat[2]:>8.1f}",
-            flush=True,
-        )
+        for precision in args.precision:
+            torch.manual_seed(0)
+            qnet = build_qnetwork(name, v, args.resolution, layer_norm=True).to(args.device)
+            learner = Learner(qnet, LearnerConfig(precision=precision))
+            ups = []
+            for b in (32, 128):
+                batch = fake_batch(b, v, args.resolution, qnet.uses_depth, rng)
+                ups.append(
+                    1 / timed(lambda batch=batch, learner=learner: learner.update(batch), args.repeats)
+                )
+            policy = QPolicy(qnet, CEMSampler(), torch.Generator().manual_seed(0))
+            lat = []
+            for n in (1, 2, 8):
+                obs = fake_obs(n, v, args.resolution, qnet.uses_depth, rng)
+                lat.append(1000 * timed(lambda obs=obs, policy=policy: policy.act(obs), args.repeats))
+            print(
+                f"{name:<12} {learner.precision:<9} {ups[0]:>14.1f} {ups[1]:>15.1f} {lat[0]:>13.1f} {lat[1]:>8.1f} {lat[2]:>8.1f}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

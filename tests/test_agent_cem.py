@@ -1,5 +1,6 @@
 """CEM on known objectives."""
 
+import pytest
 import torch
 
 from mv_maniskill.agents.cem import CEMConfig, CEMSampler
@@ -24,9 +25,16 @@ def test_cem_finds_quadratic_maximum():
 
 def test_cem_defaults_get_close_and_stay_in_bounds():
     cem = CEMSampler()
-    assert (cem.config.num_samples, cem.config.num_elites, cem.config.iterations) == (64, 6, 2)
+    assert (cem.config.num_samples, cem.config.num_elites, cem.config.iterations) == (16, 4, 3)
+    assert cem.config.binary == "enumerate"
     a, _ = cem.select(quadratic, 64, torch.Generator().manual_seed(1))
-    # 64 samples x 2 iterations is coarse: close on average, never far
+    # 16 samples per bit combination x 3 iterations: close on average, rarely far (measured: mean
+    # error 0.086, largest 0.62 of 192 coordinates)
+    err = (a[:, :3] - CENTER).abs()
+    assert err.mean() < 0.12 and err.quantile(0.95) < 0.3
+    # QT-Opt's own setting (binaries as coins, 64 samples, 6 elites, 2 iterations)
+    qtopt = CEMSampler(CEMConfig(num_samples=64, num_elites=6, iterations=2, binary="sample"))
+    a, _ = qtopt.select(quadratic, 64, torch.Generator().manual_seed(1))
     err = (a[:, :3] - CENTER).abs()
     assert err.mean() < 0.15 and err.max() < 0.6
     assert ((a[:, 3:] == 0) | (a[:, 3:] == 1)).all()
@@ -35,17 +43,18 @@ def test_cem_defaults_get_close_and_stay_in_bounds():
     assert (a[:, :3] <= 1).all() and (a[:, :3] >= -1).all() and (a[:, 0] > 0.9).all()
 
 
-def test_cem_one_score_call_per_iteration_batched():
+@pytest.mark.parametrize("binary,per_call", [("enumerate", 8 * 32), ("sample", 32)])
+def test_cem_one_score_call_per_iteration_batched(binary, per_call):
     calls = []
 
     def score(actions):
         calls.append(actions.shape)
         return quadratic(actions)
 
-    CEMSampler(CEMConfig(num_samples=32, num_elites=4, iterations=3)).select(
+    CEMSampler(CEMConfig(num_samples=32, num_elites=4, iterations=3, binary=binary)).select(
         score, 5, torch.Generator().manual_seed(0)
     )
-    assert calls == [torch.Size([5, 32, 6])] * 3
+    assert calls == [torch.Size([5, per_call, 6])] * 3
 
 
 def test_cem_seeded():
@@ -53,3 +62,22 @@ def test_cem_seeded():
     a1, _ = cem.select(quadratic, 4, torch.Generator().manual_seed(3))
     a2, _ = cem.select(quadratic, 4, torch.Generator().manual_seed(3))
     torch.testing.assert_close(a1, a2)
+
+
+def sharp_q(actions: torch.Tensor) -> torch.Tensor:
+    """A hand-built Q whose argmax is known: bits (0, 1, 0) (close) score 3 above every other bit
+    combination, and the displacement has a sharp peak (width 0.2, a cm at max_step 5 cm) at CENTER."""
+    bits_ok = (actions[..., 3:] == torch.tensor([0.0, 1.0, 0.0])).all(-1).float()
+    peak = torch.exp(-((actions[..., :3] - CENTER) ** 2).sum(-1) / (2 * 0.2**2))
+    return 3.0 * bits_ok + peak
+
+
+def test_enumerating_maximiser_finds_the_dominant_bits_and_the_sharp_peak():
+    # Binaries as coins miss the dominant combination in some states (4 % of 256 here, measured);
+    # enumerating scores every combination every iteration and never does.
+    a, s = CEMSampler().select(sharp_q, 256, torch.Generator().manual_seed(0))
+    assert (a[:, 3:] == torch.tensor([0.0, 1.0, 0.0])).all()
+    assert (a[:, :3] - CENTER).norm(dim=1).median() < 0.2
+    coins, _ = CEMSampler(CEMConfig(binary="sample")).select(sharp_q, 256, torch.Generator().manual_seed(0))
+    assert not (coins[:, 3:] == torch.tensor([0.0, 1.0, 0.0])).all()
+    assert sharp_q(coins).mean() < s.mean() - 0.2

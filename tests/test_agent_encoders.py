@@ -8,7 +8,14 @@ import torch
 from scipy import stats
 
 from mv_maniskill.agents import ENCODERS, build_qnetwork
-from mv_maniskill.agents.encoders import SINGLE_VIEW_ENCODERS, make_encoder, sample_view_masks
+from mv_maniskill.agents.encoders import (
+    PRIVILEGED_ENCODERS,
+    SINGLE_VIEW_ENCODERS,
+    make_encoder,
+    sample_view_masks,
+)
+
+IMAGE_ENCODERS = [n for n in ENCODERS if n not in PRIVILEGED_ENCODERS]
 
 RES = 16
 
@@ -47,7 +54,7 @@ def tower_views(name: str, tower: str, v: int) -> set[int]:
     return {0}
 
 
-@pytest.mark.parametrize("name", list(ENCODERS))
+@pytest.mark.parametrize("name", IMAGE_ENCODERS)
 def test_shapes_and_gradients_for_every_view_subset(name):
     v = 1 if name in SINGLE_VIEW_ENCODERS else 3
     torch.manual_seed(0)

@@ -28,16 +28,16 @@ class LinearQ(nn.Module):
 
 
 def test_td_target_by_hand():
-    # r = -0.05, gamma = 0.9, Q1' = 0.8, Q2' = 0.6 -> min 0.6; not terminated:
+    # r = -0.05, gamma = 0.9, Q1' = 0.8, Q2' = 0.6 -> min 0.6; not terminated (discount 0.9):
     #   target = -0.05 + 0.9 * 0.6 = 0.49
-    # terminated with r = 0.95: target = 0.95 (no bootstrap)
+    # terminated (discount 0) with r = 0.95: target = 0.95 (no bootstrap)
     # r = -0.05 and Q' = 0.0 -> -0.05, clipped to 0
     # r = 1.0 and Q' = 0.5, not terminated (time-limit truncation bootstraps) -> 1.45, clipped to 1
     r = torch.tensor([-0.05, 0.95, -0.05, 1.0])
-    term = torch.tensor([False, True, False, False])
+    discount = torch.tensor([0.9, 0.0, 0.9, 0.9])
     q1 = torch.tensor([0.8, 0.9, 0.0, 0.5])
     q2 = torch.tensor([0.6, 0.9, 0.3, 0.7])
-    out = td_targets(r, term, q1, q2, gamma=0.9)
+    out = td_targets(r, discount, q1, q2)
     torch.testing.assert_close(out, torch.tensor([0.49, 0.95, 0.0, 1.0]))
 
 
@@ -56,8 +56,7 @@ def test_compute_targets_tiny_linear_q():
         CEMSampler(CEMConfig()),
         obs,
         torch.tensor([-0.05]),
-        torch.tensor([False]),
-        0.9,
+        torch.tensor([0.9]),
         torch.Generator().manual_seed(0),
     )
     assert a[0, 5] == 1.0

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import mv_maniskill  # noqa: F401  (registers the tasks)
+from mv_maniskill import interface as itf
 from mv_maniskill.cli import collect, scripted_eval
 from mv_maniskill.data import EpisodeDir, validate_episode
 
@@ -60,8 +61,8 @@ def test_episode_file_loads_back_with_the_recorded_contents(tmp_path):
         assert int(ep["seed"]) == 10 + i and ep["success"].shape == ()
         assert ep["terminated"][-1] or ep["truncated"][-1]
         assert not (ep["terminated"][:-1] | ep["truncated"][:-1]).any()
-        # reward: -0.05 per step, +1 on the last step when solved
-        expected = np.full(t, -0.05, np.float32)
+        # reward: -step_penalty per step, +1 on the last step when solved
+        expected = np.full(t, -itf.DEFAULT_STEP_PENALTY, np.float32)
         expected[-1] += float(ep["success"])
         np.testing.assert_allclose(ep["reward"], expected, atol=1e-6)
         assert ep["rgb"][0].std() > 0  # the cameras see a scene, not a blank image

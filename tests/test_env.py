@@ -185,13 +185,13 @@ def test_reward_and_termination():
     a = np.zeros(6, np.float32)
     for _ in range(49):
         _, r, te, tr, _ = env.step(a)
-        assert r == pytest.approx(-0.05) and not te and not tr
+        assert r == pytest.approx(-itf.DEFAULT_STEP_PENALTY) and not te and not tr
     _, r, te, tr, info = env.step(a)
-    assert tr and not te and not info["success"] and r == pytest.approx(-0.05)
+    assert tr and not te and not info["success"] and r == pytest.approx(-itf.DEFAULT_STEP_PENALTY)
     env.reset(seed=2)
     a[itf.TERMINATE] = 1.0
     _, r, te, tr, info = env.step(a)
-    assert te and r == pytest.approx(-0.05)
+    assert te and r == pytest.approx(-itf.DEFAULT_STEP_PENALTY)
     # a solved state: terminate pays 1 - penalty
     env.reset(seed=2)
     u = env.unwrapped
@@ -200,7 +200,7 @@ def test_reward_and_termination():
     for _ in range(3):
         env.step(np.zeros(6, np.float32))
     _, r, te, tr, info = env.step(a)
-    assert te and info["success"] and r == pytest.approx(1 - 0.05)
+    assert te and info["success"] and r == pytest.approx(1 - itf.DEFAULT_STEP_PENALTY)
     env.close()
 
 
@@ -217,7 +217,7 @@ def test_success_at_the_time_limit_pays_the_reward(limit):
         _, r, te, tr, info = env.step(np.zeros(6, np.float32))
         assert info["success"] and not te
         assert tr == (t == steps - 1)
-        assert r == pytest.approx((1.0 if tr else 0.0) - 0.05)
+        assert r == pytest.approx((1.0 if tr else 0.0) - itf.DEFAULT_STEP_PENALTY)
     env.close()
 
 

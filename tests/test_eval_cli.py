@@ -55,3 +55,14 @@ def test_eval_errors_are_one_line(run_dir, tmp_path, capsys):
     assert err.startswith("mv-eval: error: no checkpoint at") and "\n" not in err
     assert main(["--run", str(run_dir), "--subsets", "shoulder+top", "--no-progress"]) == 2
     assert "was not seen in training" in capsys.readouterr().err
+
+
+def test_wilson_interval_by_hand():
+    from mv_maniskill.cli.evaluate import wilson_interval
+
+    # 5 of 10: centre 0.5, half width 1.96 sqrt(0.025 + 1.96^2/400) / (1 + 1.96^2/10) = 0.2634
+    lo, hi = wilson_interval(5, 10)
+    assert abs(lo - 0.2366) < 1e-3 and abs(hi - 0.7634) < 1e-3
+    # 0 of 10: (0, 2 * 0.1388) -- never an empty interval at 0 as p +- 2 SE would give
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and abs(hi - 0.2775) < 1e-3

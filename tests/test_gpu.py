@@ -8,6 +8,7 @@ import pytest
 import torch
 
 import mv_maniskill  # noqa: F401
+from mv_maniskill import interface as itf
 from mv_maniskill import scene as sc
 
 pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
@@ -31,5 +32,5 @@ def test_batched_envs_draw_noise_per_env_and_step():
     a = torch.zeros(n, 6, device=u.device)
     for _ in range(5):
         obs, r, te, tr, info = env.step(a)
-    assert r.shape == (n,) and torch.allclose(r, torch.full_like(r, -0.05))
+    assert r.shape == (n,) and torch.allclose(r, torch.full_like(r, -itf.DEFAULT_STEP_PENALTY))
     env.close()

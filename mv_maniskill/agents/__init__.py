@@ -17,10 +17,17 @@ from mv_maniskill.agents.replay import EpisodeReplay
 
 
 def build_qnetwork(
-    encoder: str, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32
+    encoder: str,
+    num_views: int,
+    resolution: int,
+    embed_dim: int = 64,
+    channels: int = 32,
+    layer_norm: bool = False,
+    state_dim: int | None = None,
 ) -> QNetwork:
-    """The Q-network with the encoder registered as ``encoder``."""
-    return QNetwork(make_encoder(encoder, num_views, resolution, embed_dim, channels), hidden=embed_dim)
+    """The Q-network with the encoder registered as ``encoder`` (``state_dim`` for ``state_mlp``)."""
+    enc = make_encoder(encoder, num_views, resolution, embed_dim, channels, state_dim=state_dim)
+    return QNetwork(enc, hidden=embed_dim, layer_norm=layer_norm)
 
 
 __all__ = [

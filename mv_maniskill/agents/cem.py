@@ -1,17 +1,26 @@
 """Cross-entropy-method action selection (QT-Opt's sampler), batched over states and samples.
 
-The action is :mod:`mv_maniskill.interface`'s ``[dx, dy, dz, open, close, terminate]``. The first
-iteration samples the displacement uniformly in ``[-1, 1]^3`` and each binary command as a fair coin;
-later iterations sample the displacement from a diagonal Gaussian fitted to the elites (standard
-deviation floored at ``min_std``, samples clipped to the bounds) and each binary from a Bernoulli
-whose probability is the elites' mean, kept in ``[min_prob, 1 - min_prob]``. Binary commands are
-always exactly 0 or 1. The best action seen in any iteration is returned with its score.
+The action is :mod:`mv_maniskill.interface`'s ``[dx, dy, dz, open, close, terminate]``. Two ways to
+treat the three binary commands (``CEMConfig.binary``):
+
+- ``"enumerate"`` (default), as TF-Agents' continuous-and-one-hot QT-Opt sampler: every one of the
+  ``2^3`` bit combinations gets its own CEM over the displacement with ``num_samples`` samples and
+  ``num_elites`` elites, and the best action over all combinations wins. A dominant command (close,
+  terminate) can then never be lost to an unlucky coin flip;
+- ``"sample"``: each binary is a Bernoulli (a fair coin first, then the elites' mean kept in
+  ``[min_prob, 1 - min_prob]``), fitted jointly with the displacement.
+
+In both, the first iteration samples the displacement uniformly in ``[-1, 1]^3``; later iterations
+sample it from a diagonal Gaussian fitted to the elites (standard deviation floored at ``min_std``,
+samples clipped to the bounds). Binary commands are always exactly 0 or 1. The best action seen in
+any iteration is returned with its score.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 from torch import Tensor
@@ -26,20 +35,25 @@ CONTINUOUS = 3
 class CEMConfig:
     """CEM settings; the QT-Opt defaults live here and nowhere else."""
 
-    num_samples: int = 64
-    """Actions sampled per state and iteration."""
-    num_elites: int = 6
-    """Best samples the next distribution is fitted to."""
-    iterations: int = 2
+    num_samples: int = 16
+    """Actions sampled per state and iteration (per bit combination with ``binary="enumerate"``, so
+    8 x 16 = 128 per state and iteration by default; QT-Opt sampled 64 with coin-flip binaries)."""
+    num_elites: int = 4
+    """Best samples the next distribution is fitted to (per bit combination with ``"enumerate"``)."""
+    iterations: int = 3
     """Sampling rounds."""
     min_std: float = 0.05
     """Floor on the Gaussian's standard deviation (per displacement axis)."""
     min_prob: float = 0.05
-    """Floor (and 1 - ceiling) on each binary command's Bernoulli probability."""
+    """Floor (and 1 - ceiling) on each binary command's Bernoulli probability (``binary="sample"``)."""
+    binary: Literal["enumerate", "sample"] = "enumerate"
+    """How the binary commands are searched: every combination enumerated, or sampled as coins."""
 
     def __post_init__(self) -> None:
         if not 0 < self.num_elites <= self.num_samples or self.iterations < 1:
             raise ValueError(f"CEM needs 0 < num_elites <= num_samples and iterations >= 1, got {self}")
+        if self.binary not in ("enumerate", "sample"):
+            raise ValueError(f"unknown CEM binary mode {self.binary!r}; valid modes are enumerate, sample")
 
 
 ScoreFn = Callable[[Tensor], Tensor]
@@ -57,6 +71,8 @@ class CEMSampler:
         self, score_fn: ScoreFn, batch: int, generator: torch.Generator, device: torch.device | str = "cpu"
     ) -> tuple[Tensor, Tensor]:
         """Best actions (B, 6) and their scores (B,), one ``score_fn`` call per iteration."""
+        if self.config.binary == "enumerate":
+            return self._select_enumerated(score_fn, batch, generator, device)
         c = self.config
         n, nb = c.num_samples, ACTION_DIM - CONTINUOUS
         mean = torch.zeros(batch, 1, CONTINUOUS)
@@ -82,3 +98,45 @@ class CEMSampler:
             std = elites[..., :CONTINUOUS].std(1, keepdim=True, unbiased=False).clamp_min(c.min_std)
             prob = elites[..., CONTINUOUS:].mean(1, keepdim=True).clamp(c.min_prob, 1 - c.min_prob)
         return best_a.to(device), best_s.to(device)
+
+    def _select_enumerated(
+        self, score_fn: ScoreFn, batch: int, generator: torch.Generator, device: torch.device | str
+    ) -> tuple[Tensor, Tensor]:
+        c = self.config
+        n, nb = c.num_samples, ACTION_DIM - CONTINUOUS
+        combos = BIT_COMBOS[nb]
+        k = len(combos)
+        bits = combos[None, :, None, :].expand(batch, k, n, nb)
+        mean = torch.zeros(batch, k, 1, CONTINUOUS)
+        std = torch.ones(batch, k, 1, CONTINUOUS)
+        best_a = torch.zeros(batch, ACTION_DIM)
+        best_s = torch.full((batch,), -torch.inf)
+        for it in range(c.iterations):
+            if it == 0:
+                cont = torch.rand(batch, k, n, CONTINUOUS, generator=generator) * 2 - 1
+            else:
+                noise = torch.randn(batch, k, n, CONTINUOUS, generator=generator)
+                cont = (mean + std * noise).clamp(-1, 1)
+            actions = torch.cat([cont, bits], -1)  # (B, K, N, 6)
+            scores = score_fn(actions.reshape(batch, k * n, ACTION_DIM).to(device)).float().cpu()
+            scores = scores.reshape(batch, k, n)
+            flat = scores.reshape(batch, k * n).max(1)
+            better = flat.values > best_s
+            best_s = torch.where(better, flat.values, best_s)
+            best_a = torch.where(
+                better[:, None],
+                actions.reshape(batch, k * n, ACTION_DIM)[torch.arange(batch), flat.indices],
+                best_a,
+            )
+            top = scores.topk(c.num_elites, dim=2).indices  # (B, K, E)
+            elites = cont.gather(2, top[..., None].expand(-1, -1, -1, CONTINUOUS))
+            mean = elites.mean(2, keepdim=True)
+            std = elites.std(2, keepdim=True, unbiased=False).clamp_min(c.min_std)
+        return best_a.to(device), best_s.to(device)
+
+
+BIT_COMBOS = {
+    nb: torch.tensor([[(code >> j) & 1 for j in range(nb)] for code in range(2**nb)], dtype=torch.float32)
+    for nb in (ACTION_DIM - CONTINUOUS,)
+}
+"""Every combination of the binary commands, (2^nb, nb)."""

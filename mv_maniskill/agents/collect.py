@@ -33,12 +33,13 @@ from mv_maniskill.agents.networks import QNetwork, obs_to_tensors
 class ExplorationConfig:
     """Exploration around the CEM action while collecting."""
 
-    epsilon: float = 0.2
+    epsilon: float = 0.1
     """Probability of replacing the CEM action by a random action."""
     noise_std: float = 0.1
     """Gaussian noise added to the CEM displacement (then clipped to [-1, 1])."""
-    random_terminate_prob: float = 0.1
-    """Probability that a random action has its terminate command on (open/close are fair coins)."""
+    random_terminate_prob: float = 0.02
+    """Probability that a random action has its terminate command on (open/close are fair coins). Kept
+    small: at 0.1 with epsilon 0.2 half of all 36-step episodes ended by a random terminate."""
 
 
 def autoreset_mode(envs: gym.vector.VectorEnv) -> gym.vector.AutoresetMode:
@@ -56,8 +57,17 @@ def to_numpy(x: Any) -> np.ndarray:
     return np.asarray(x)
 
 
-def select_views(obs: dict[str, Any], view_idx: Sequence[int], use_depth: bool) -> dict[str, np.ndarray]:
-    """Keep only the agent's views (and depth only if it uses depth) of a batched observation."""
+def select_views(obs: Any, view_idx: Sequence[int], use_depth: bool) -> dict[str, np.ndarray]:
+    """Keep only the agent's views (and depth only if it uses depth) of a batched observation.
+
+    A flat state observation (``obs_mode="state"``: the gripper bit first, then privileged positions;
+    for the ``state_mlp`` diagnosis only) becomes ``{"state", "gripper"}``.
+    """
+    if not isinstance(obs, dict):
+        state = to_numpy(obs).astype(np.float32)
+        return {"state": state, "gripper": state[:, :1].copy()}
+    if "state" in obs:
+        return {k: to_numpy(obs[k]).astype(np.float32) for k in ("state", "gripper")}
     out = {
         "rgb": to_numpy(obs["rgb"])[:, list(view_idx)],
         "gripper": to_numpy(obs["gripper"]).astype(np.float32),
@@ -86,7 +96,9 @@ class QPolicy:
         self.qnet.eval()
         device = next(self.qnet.parameters()).device
         state = self.qnet.encode(obs_to_tensors(obs, device, self.qnet.uses_depth), self.view_mask)
-        a, s = self.cem.select(lambda x: self.qnet.score(state, x), len(obs["rgb"]), self.generator, device)
+        a, s = self.cem.select(
+            lambda x: self.qnet.score(state, x), len(obs["gripper"]), self.generator, device
+        )
         return a.cpu().numpy(), torch.sigmoid(s).cpu().numpy()
 
 
@@ -128,8 +140,9 @@ class _EpisodeBuffer:
         self.truncated.append(bool(trunc))
 
     def episode(self, success: bool, seed: int) -> dict[str, np.ndarray]:
+        key = "state" if "state" in self.frames[0] else "rgb"
         ep = {
-            "rgb": np.stack([f["rgb"] for f in self.frames]),
+            key: np.stack([f[key] for f in self.frames]),
             "gripper": np.stack([f["gripper"] for f in self.frames]).astype(np.float32),
             "action": np.stack(self.actions),
             "reward": np.array(self.rewards, np.float32),
@@ -247,5 +260,6 @@ def evaluate(
         "eval/success": float(np.mean([e["success"] for e in eps])),
         "eval/return": float(np.mean([e["reward"].sum() for e in eps])),
         "eval/length": float(np.mean([len(e["action"]) for e in eps])),
+        "eval/terminated": float(np.mean([bool(e["terminated"][-1]) for e in eps])),
         "eval/episodes": float(len(eps)),
     }

@@ -41,10 +41,10 @@ def masked_tower(tower: nn.Module, images: Tensor, keep: Tensor, embed_dim: int)
     """``tower`` on the rows of ``images`` where ``keep``; zeros (no graph) elsewhere."""
     out = images.new_zeros(images.shape[0], embed_dim, dtype=torch.float32)
     if bool(keep.all()):
-        return tower(images)
+        return tower(images).float()
     if bool(keep.any()):
         rows = keep.nonzero(as_tuple=True)[0]
-        out = out.index_put((rows,), tower(images[rows]))
+        out = out.index_put((rows,), tower(images[rows]).float())
     return out
 
 
@@ -194,6 +194,40 @@ class QAggregateEncoder(Encoder):
         return emb, m
 
 
+class StateMLPEncoder(Encoder):
+    """``state_mlp``: privileged object positions and the tool position (``obs_mode="state"``) through
+    an MLP. **For diagnosis only, never in the paper's tables**: it separates the RL recipe from
+    vision (if QT-Opt cannot learn a task from its true state, no image encoder will)."""
+
+    privileged = True
+    max_views = 16
+
+    def __init__(
+        self,
+        num_views: int,
+        resolution: int,
+        embed_dim: int = 64,
+        channels: int = 32,
+        state_dim: int | None = None,
+    ):
+        super().__init__(num_views, resolution, embed_dim, channels)
+        if state_dim is None or state_dim < 1:
+            raise ValueError("state_mlp needs the size of the state observation (state_dim)")
+        self.state_dim = state_dim
+        self.mlp = nn.Sequential(
+            nn.Linear(state_dim, 4 * embed_dim), nn.ReLU(), nn.Linear(4 * embed_dim, embed_dim)
+        )
+
+    def forward(
+        self, state: Tensor, depth: Tensor | None = None, view_mask: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        ones = torch.ones(state.shape[0], 1, dtype=torch.bool, device=state.device)
+        return self.mlp(state * self.STATE_SCALE)[:, None], ones
+
+    STATE_SCALE = 10.0
+    """Positions arrive in metres; the MLP sees decimetres, so centimetre offsets are not drowned."""
+
+
 ENCODERS: dict[str, type[Encoder]] = {
     "sv_shoulder": SingleViewEncoder,
     "sv_rgbd": RGBDEncoder,
@@ -201,8 +235,11 @@ ENCODERS: dict[str, type[Encoder]] = {
     "mv_siamese": SiameseEncoder,
     "mv_dropout": SensorDropoutEncoder,
     "mv_qagg": QAggregateEncoder,
+    "state_mlp": StateMLPEncoder,
 }
 SINGLE_VIEW_ENCODERS = frozenset(k for k, v in ENCODERS.items() if v.max_views == 1)
+PRIVILEGED_ENCODERS = frozenset(k for k, v in ENCODERS.items() if getattr(v, "privileged", False))
+"""Encoders that read privileged state: diagnosis only, never in the paper's tables."""
 
 
 def encoder_class(name: str) -> type[Encoder]:
@@ -213,7 +250,16 @@ def encoder_class(name: str) -> type[Encoder]:
 
 
 def make_encoder(
-    name: str, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32
+    name: str,
+    num_views: int,
+    resolution: int,
+    embed_dim: int = 64,
+    channels: int = 32,
+    state_dim: int | None = None,
 ) -> Encoder:
-    """Build the encoder registered as ``name`` for ``num_views`` views of ``resolution`` pixels."""
-    return encoder_class(name)(num_views, resolution, embed_dim, channels)
+    """Build the encoder registered as ``name`` for ``num_views`` views of ``resolution`` pixels
+    (``state_dim``: size of the state observation, for ``state_mlp`` only)."""
+    cls = encoder_class(name)
+    if name in PRIVILEGED_ENCODERS:
+        return cls(num_views, resolution, embed_dim, channels, state_dim=state_dim)
+    return cls(num_views, resolution, embed_dim, channels)

@@ -1,21 +1,32 @@
-"""The QT-Opt update step: online Q-network, two target networks, Adam, checkpointable state."""
+"""The QT-Opt update step: online Q-network, two target networks, Adam, checkpointable state.
+
+Beyond QT-Opt's clipped double-Q targets, the field's sample-efficiency recipes are options here
+(each measured in the README's ablation): n-step returns and the Monte-Carlo lower bound
+(:mod:`.targets`, with the replay), random-shift augmentation (:mod:`.augment`), and a conservative
+term that regresses the Q-values of uniformly random actions toward 0, the lowest return
+(Q-Transformer's treatment of actions the data never tried), against over-estimation.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import os
 import random
+import warnings
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from mv_maniskill.agents.augment import random_shift
 from mv_maniskill.agents.cem import CEMSampler
 from mv_maniskill.agents.losses import q_loss
 from mv_maniskill.agents.networks import QNetwork, obs_to_tensors
 from mv_maniskill.agents.targets import DEFAULT_GAMMA, compute_targets
+from mv_maniskill.interface import ACTION_DIM
 
 
 @dataclass
@@ -34,6 +45,46 @@ class LearnerConfig:
     """Maximum gradient norm (0 disables clipping)."""
     batch_size: int = 64
     """Transitions per update."""
+    n_step: int = 1
+    """Steps of real reward before bootstrapping (n-step returns; 1 is QT-Opt's one-step target)."""
+    mc_bound: bool = True
+    """Lower-bound every TD target by the stored episode's discounted return-to-go (Q-Transformer)."""
+    conservative_weight: float = 0.5
+    """Weight of the term regressing random actions' Q-values toward 0 (0 disables it)."""
+    conservative_samples: int = 4
+    """Uniformly random actions per state for the conservative term."""
+    augment_pad: int = 4
+    """Random-shift augmentation of the images by up to this many pixels per view (0 disables it)."""
+    precision: Literal["float32", "bfloat16"] = "float32"
+    """Arithmetic of the update's forward passes: bfloat16 autocast (oneDNN, AMX/AVX-512-BF16 on CPU)
+    or float32. bfloat16 falls back to float32, with a warning, on a CPU without bf16 support."""
+
+    def __post_init__(self) -> None:
+        if self.n_step < 1 or self.conservative_samples < 1 or self.augment_pad < 0:
+            raise ValueError(
+                f"learner needs n_step >= 1, conservative_samples >= 1, augment_pad >= 0: {self}"
+            )
+
+
+def bf16_supported(device: torch.device) -> bool:
+    """Whether bfloat16 autocast runs natively on ``device`` (CUDA, or a CPU with AMX / AVX-512-BF16)."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    cpu = getattr(torch, "cpu", None)
+    return bool(
+        cpu is not None
+        and (
+            getattr(cpu, "_is_amx_tile_supported", lambda: False)()
+            or getattr(cpu, "_is_avx512_bf16_supported", lambda: False)()
+        )
+    )
+
+
+def autocast(precision: str, device: torch.device) -> contextlib.AbstractContextManager:
+    """The autocast context of ``precision`` on ``device`` (a no-op for float32)."""
+    if precision == "float32":
+        return contextlib.nullcontext()
+    return torch.autocast(device.type, dtype=torch.bfloat16)
 
 
 def set_deterministic(seed: int, deterministic: bool = True) -> None:
@@ -68,34 +119,75 @@ class Learner:
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=self.config.lr)
         self.generator = torch.Generator().manual_seed(seed)
         self.updates = 0
+        self.precision = self.config.precision
+        if self.precision == "bfloat16" and not bf16_supported(self.device):
+            warnings.warn(
+                f"bfloat16 is not supported natively on {self.device}; the learner uses float32", stacklevel=2
+            )
+            self.precision = "float32"
 
     def batch_to_tensors(self, batch: dict[str, Any]) -> dict[str, Any]:
         d, depth = self.device, self.q.uses_depth
-        return {
+        out = {
             "obs": obs_to_tensors(batch["obs"], d, depth),
             "next_obs": obs_to_tensors(batch["next_obs"], d, depth),
             "action": torch.as_tensor(batch["action"], device=d),
             "reward": torch.as_tensor(batch["reward"], device=d),
-            "terminated": torch.as_tensor(batch["terminated"], device=d),
         }
+        if "discount" in batch:
+            out["discount"] = torch.as_tensor(batch["discount"], device=d)
+        else:  # a one-step batch without precomputed discounts
+            term = torch.as_tensor(batch["terminated"], device=d)
+            out["discount"] = self.config.gamma * (1.0 - term.float())
+        if "mc_return" in batch:
+            out["mc_return"] = torch.as_tensor(batch["mc_return"], device=d)
+        return out
+
+    def augment(self, obs: dict[str, Tensor]) -> dict[str, Tensor]:
+        """Random-shift the images of ``obs`` (RGB and depth of a view share one shift)."""
+        keys = [k for k in ("rgb", "depth") if k in obs]
+        if self.config.augment_pad == 0 or not keys:
+            return obs
+        shifted = random_shift([obs[k] for k in keys], self.config.augment_pad, self.generator)
+        return {**obs, **dict(zip(keys, shifted))}
 
     def update(self, batch: dict[str, Any]) -> dict[str, float]:
         """One gradient step on a replay batch; returns scalar metrics."""
         b = self.batch_to_tensors(batch)
         c = self.config
-        target, _ = compute_targets(
-            self.target1,
-            self.target2,
-            self.cem,
-            b["next_obs"],
-            b["reward"],
-            b["terminated"],
-            c.gamma,
-            self.generator,
-        )
+        obs, next_obs = self.augment(b["obs"]), self.augment(b["next_obs"])
+        with autocast(self.precision, self.device):
+            target, _ = compute_targets(
+                self.target1,
+                self.target2,
+                self.cem,
+                next_obs,
+                b["reward"],
+                b["discount"],
+                self.generator,
+                b.get("mc_return") if c.mc_bound else None,
+            )
+        target = target.float()
         self.q.train()
-        logits = self.q(b["obs"], b["action"])
-        loss = q_loss(logits, target)
+        with autocast(self.precision, self.device):
+            state = self.q.encode(obs)
+        actions = b["action"][:, None]
+        if c.conservative_weight > 0:
+            n = len(target)
+            rand = torch.rand(n, c.conservative_samples, ACTION_DIM, generator=self.generator).to(self.device)
+            rand[..., :3] = rand[..., :3] * 2 - 1
+            rand[..., 3:] = (rand[..., 3:] < 0.5).float()
+            actions = torch.cat([actions, rand], 1)
+        with autocast(self.precision, self.device):
+            all_logits = self.q.score(state, actions).float()
+        logits = all_logits[:, 0]
+        loss = td_loss = q_loss(logits, target)
+        metrics: dict[str, float] = {}
+        if c.conservative_weight > 0:
+            cons = q_loss(all_logits[:, 1:], torch.zeros_like(all_logits[:, 1:]))
+            loss = td_loss + c.conservative_weight * cons
+            metrics["losses/conservative"] = float(cons.detach())
+            metrics["q/random_action_mean"] = float(torch.sigmoid(all_logits[:, 1:].detach()).mean())
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(
@@ -106,12 +198,17 @@ class Learner:
         self.updates += 1
         self.update_targets()
         q = torch.sigmoid(logits.detach())
-        return {
-            "losses/td": float(loss.detach()),
-            "losses/grad_norm": float(grad_norm),
-            "q/mean": float(q.mean()),
-            "q/target_mean": float(target.mean()),
-        }
+        metrics.update(
+            {
+                "losses/td": float(td_loss.detach()),
+                "losses/grad_norm": float(grad_norm),
+                "q/mean": float(q.mean()),
+                "q/target_mean": float(target.mean()),
+            }
+        )
+        if "mc_return" in b:  # over-estimation shows as q/mean above q/mc_return_mean
+            metrics["q/mc_return_mean"] = float(b["mc_return"].clamp(0, 1).mean())
+        return metrics
 
     @torch.no_grad()
     def update_targets(self) -> None:

@@ -77,15 +77,20 @@ class ConvTower(nn.Module):
 class QHead(nn.Module):
     """``g`` (gripper), ``h`` (action), the additive merge and the dense layers down to one logit."""
 
-    def __init__(self, embed_dim: int = 64, hidden: int = 64):
+    def __init__(self, embed_dim: int = 64, hidden: int = 64, layer_norm: bool = False):
         super().__init__()
+        norm = (lambda d: nn.LayerNorm(d)) if layer_norm else (lambda d: nn.Identity())
         self.g = nn.Linear(1, embed_dim)
         self.h = nn.Sequential(nn.Linear(ACTION_DIM, embed_dim), nn.ReLU(), nn.Linear(embed_dim, embed_dim))
+        # RLPD (Ball et al. 2023): LayerNorm after each dense layer keeps Q from extrapolating wildly
         self.mlp = nn.Sequential(
+            norm(embed_dim),
             nn.ReLU(),
             nn.Linear(embed_dim, hidden),
+            norm(hidden),
             nn.ReLU(),
             nn.Linear(hidden, hidden),
+            norm(hidden),
             nn.ReLU(),
             nn.Linear(hidden, 1),
         )
@@ -123,10 +128,12 @@ class QNetwork(nn.Module):
     (``sigmoid``), the paper's "mean of the per view Q-values", returned as the logit of that mean.
     """
 
-    def __init__(self, encoder: nn.Module, hidden: int = 64):
+    def __init__(self, encoder: nn.Module, hidden: int = 64, layer_norm: bool = False):
         super().__init__()
         self.encoder = encoder
-        self.heads = nn.ModuleList(QHead(encoder.embed_dim, hidden) for _ in range(encoder.num_heads))
+        self.heads = nn.ModuleList(
+            QHead(encoder.embed_dim, hidden, layer_norm) for _ in range(encoder.num_heads)
+        )
 
     @property
     def num_views(self) -> int:
@@ -136,8 +143,18 @@ class QNetwork(nn.Module):
     def uses_depth(self) -> bool:
         return self.encoder.uses_depth
 
+    @property
+    def privileged(self) -> bool:
+        """The encoder reads privileged state (``state_mlp``, a diagnosis only), not images."""
+        return getattr(self.encoder, "privileged", False)
+
     def encode(self, obs: Mapping[str, Tensor], view_mask: Tensor | None = None) -> State:
         """Encode ``obs`` (rgb (B, V, H, W, 3) uint8, optional depth, gripper (B, 1)) with views in ``view_mask``."""
+        if self.privileged:
+            if "state" not in obs or "gripper" not in obs:
+                raise ValueError("the state_mlp encoder needs 'state' and 'gripper' observations")
+            emb, weight = self.encoder(obs["state"].float(), None, view_mask)
+            return State(emb, weight, obs["gripper"].float())
         check_obs(obs)
         emb, weight = self.encoder(obs["rgb"], obs.get("depth"), view_mask)
         return State(emb, weight, obs["gripper"].float())
@@ -163,6 +180,8 @@ def obs_to_tensors(
     obs: Mapping[str, object], device: torch.device | str = "cpu", use_depth: bool = False
 ) -> dict[str, Tensor]:
     """Numpy observations (env dim first) -> the tensors the Q-network takes; other keys are dropped."""
+    if "state" in obs:
+        return {k: torch.as_tensor(obs[k], device=device) for k in ("state", "gripper")}
     out = {
         "rgb": torch.as_tensor(obs["rgb"], device=device),
         "gripper": torch.as_tensor(obs["gripper"], device=device),

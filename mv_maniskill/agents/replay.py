@@ -1,9 +1,20 @@
 """Episode replay: a fixed demonstration seed plus a ring of the most recent online episodes.
 
-Images stay uint8 (depth uint16) in memory. Transitions ``(s, a, r, s', terminated)`` are sampled
-uniformly over all stored transitions, always within one episode. The contents are not pickled:
-online episodes are written as :mod:`mv_maniskill.data` episode files by the training loop, and
-:meth:`EpisodeReplay.restore_online` rebuilds the ring from them on resume.
+Images stay uint8 (depth uint16) in memory. Transitions are sampled within one episode; a sampled
+transition at step ``t`` carries the n-step reward, the bootstrap discount and the observation
+``n`` steps on (see :mod:`mv_maniskill.agents.targets`) and the episode's discounted return-to-go
+from ``t`` (the Monte-Carlo bound), all computed once when the episode enters the replay.
+
+Rewards are recomputed from each episode's outcome with the replay's ``step_penalty`` (``-p`` every
+step, plus 1 on the last step if the episode succeeded: the env's reward), so demonstrations
+collected under another penalty can never be mixed silently with new episodes.
+
+``demo_fraction`` fixes the share of every batch drawn from the demonstrations (RLPD's symmetric
+sampling, Ball et al. 2023) once online episodes exist, so they do not dilute the demonstrations away;
+``None`` samples uniformly over all stored transitions.
+
+The contents are not pickled: online episodes are written as :mod:`mv_maniskill.data` episode files
+by the training loop, and :meth:`EpisodeReplay.restore_online` rebuilds the ring from them on resume.
 """
 
 from __future__ import annotations
@@ -16,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from mv_maniskill import interface
+from mv_maniskill.agents.targets import nstep_returns, returns_to_go
 from mv_maniskill.data import EpisodeDir, validate_episode
 
 MEMORY_FRACTION = 0.8
@@ -54,6 +66,8 @@ def select_episode_views(
     """``ep`` with its images reduced to ``views`` (names looked up in the episode's ``cameras``)."""
     idx = interface.camera_indices(list(views), tuple(cameras))
     out = dict(ep)
+    if "rgb" not in ep:  # a state episode (state_mlp diagnosis) has no views to select
+        return out
     out["rgb"] = np.ascontiguousarray(ep["rgb"][:, idx])
     if "depth" in ep:
         out["depth"] = np.ascontiguousarray(ep["depth"][:, idx])
@@ -63,50 +77,85 @@ def select_episode_views(
 class EpisodeReplay:
     """Demonstration episodes plus the ``capacity`` most recent online episodes.
 
-    ``frame_shape`` is (V, H, W) of the stored images; ``max_episode_steps`` sizes the memory check.
+    ``frame_shape`` is (V, H, W) of the stored images, or ``(D,)`` of a state observation (episodes
+    then hold ``state`` instead of ``rgb``); ``max_episode_steps`` sizes the memory check.
+    ``step_penalty=None`` keeps the stored rewards as they are.
     """
 
-    KEYS = ("rgb", "depth", "gripper", "action", "reward", "terminated", "truncated")
+    KEYS = ("rgb", "depth", "state", "gripper", "action", "reward", "terminated", "truncated")
 
     def __init__(
         self,
         capacity: int,
-        frame_shape: tuple[int, int, int],
+        frame_shape: tuple[int, ...],
         max_episode_steps: int,
         use_depth: bool = False,
         seed: int = 0,
+        gamma: float = interface.DEFAULT_GAMMA,
+        n_step: int = 1,
+        step_penalty: float | None = interface.DEFAULT_STEP_PENALTY,
+        demo_fraction: float | None = None,
     ):
+        if n_step < 1:
+            raise ValueError(f"n_step must be at least 1, got {n_step}")
+        if demo_fraction is not None and not 0.0 <= demo_fraction <= 1.0:
+            raise ValueError(f"demo_fraction must be in [0, 1] (or None for uniform), got {demo_fraction}")
         self.capacity = capacity
         self.frame_shape = tuple(frame_shape)
+        self.state_obs = len(self.frame_shape) == 1
         self.max_episode_steps = max_episode_steps
-        self.use_depth = use_depth
+        self.use_depth = use_depth and not self.state_obs
+        self.gamma, self.n_step, self.step_penalty = gamma, n_step, step_penalty
+        self.demo_fraction = demo_fraction
         self.demos: list[dict[str, np.ndarray]] = []
         self.online: deque[dict[str, np.ndarray]] = deque(maxlen=capacity)
         self.online_added = 0
         self.rng = np.random.default_rng(seed)
-        self._cum: np.ndarray | None = None
+        self._cum: dict[str, np.ndarray] | None = None
         check_memory(capacity * self.episode_bytes(), f"a replay of {capacity} online episodes")
 
     def episode_bytes(self, steps: int | None = None) -> int:
         """Upper bound of the memory one stored episode of ``steps`` steps takes."""
         frames = (steps if steps is not None else self.max_episode_steps) + 1
-        v, h, w = self.frame_shape
-        per_frame = v * h * w * (3 + (2 if self.use_depth else 0)) + 4
-        return frames * per_frame + (frames - 1) * (6 * 4 + 4 + 2)
+        if self.state_obs:
+            per_frame = 4 * self.frame_shape[0] + 4
+        else:
+            v, h, w = self.frame_shape
+            per_frame = v * h * w * (3 + (2 if self.use_depth else 0)) + 4
+        return frames * per_frame + (frames - 1) * (6 * 4 + 4 * 4 + 8 + 2)
 
     # -- filling -----------------------------------------------------------------------------------
     def _prepare(self, ep: dict[str, Any]) -> dict[str, np.ndarray]:
         validate_episode(ep)
-        if tuple(ep["rgb"].shape[1:4]) != self.frame_shape:
+        key = "state" if self.state_obs else "rgb"
+        if key not in ep:
             raise ValueError(
-                f"episode images are {ep['rgb'].shape[1:4]}, the replay stores {self.frame_shape}"
+                f"the replay stores {key} observations but the episode has {'rgb' if key == 'state' else 'state'}"
             )
+        shape = tuple(ep[key].shape[1:]) if self.state_obs else tuple(ep["rgb"].shape[1:4])
+        if shape != self.frame_shape:
+            raise ValueError(f"episode {key} is {shape}, the replay stores {self.frame_shape}")
         if self.use_depth and "depth" not in ep:
             raise ValueError("the replay stores depth but the episode has none")
-        out = {k: np.asarray(ep[k]) for k in self.KEYS if k in ep and (k != "depth" or self.use_depth)}
-        out["rgb"] = out["rgb"].astype(np.uint8, copy=False)
+        keep = set(self.KEYS) - ({"rgb", "depth"} if self.state_obs else {"state"})
+        if not self.use_depth:
+            keep.discard("depth")
+        out = {k: np.asarray(ep[k]) for k in self.KEYS if k in ep and k in keep}
+        if self.state_obs:
+            out["state"] = out["state"].astype(np.float32, copy=False)
+        else:
+            out["rgb"] = out["rgb"].astype(np.uint8, copy=False)
         if self.use_depth:
             out["depth"] = out["depth"].astype(np.uint16, copy=False)
+        if self.step_penalty is not None:
+            r = np.full(len(out["action"]), -self.step_penalty, np.float32)
+            r[-1] += float(bool(ep["success"]))
+            out["reward"] = r
+        out["reward"] = out["reward"].astype(np.float32)
+        out["return_to_go"] = returns_to_go(out["reward"], self.gamma)
+        out["nstep_reward"], out["nstep_discount"], out["nstep_next"] = nstep_returns(
+            out["reward"], out["terminated"], self.gamma, self.n_step
+        )
         return out
 
     def add_demos(self, folder: EpisodeDir, views: Sequence[str]) -> int:
@@ -149,25 +198,58 @@ class EpisodeReplay:
         """Number of stored transitions."""
         return int(sum(len(e["action"]) for e in self.episodes))
 
-    def sample(self, batch_size: int) -> dict[str, Any]:
-        """A batch of transitions: ``obs``, ``action``, ``reward``, ``terminated``, ``next_obs``."""
-        eps = self.episodes
+    def _cumulative(self) -> dict[str, np.ndarray]:
         if self._cum is None:
-            self._cum = np.cumsum([len(e["action"]) for e in eps])
-        if not len(eps) or self._cum[-1] == 0:
+            self._cum = {
+                "demos": np.cumsum([len(e["action"]) for e in self.demos], dtype=np.int64),
+                "online": np.cumsum([len(e["action"]) for e in self.online], dtype=np.int64),
+            }
+        return self._cum
+
+    def _draw(self, part: str, count: int) -> list[tuple[dict[str, np.ndarray], int]]:
+        eps = self.demos if part == "demos" else self.online
+        cum = self._cumulative()[part]
+        flat = self.rng.integers(0, cum[-1], size=count)
+        which = np.searchsorted(cum, flat, side="right")
+        t = flat - np.concatenate([[0], cum[:-1]])[which]
+        return [(eps[e], int(s)) for e, s in zip(which, t)]
+
+    def split(self, batch_size: int) -> tuple[int, int]:
+        """How many of ``batch_size`` samples come from the demonstrations and how many from online episodes."""
+        cum = self._cumulative()
+        n_demo = int(cum["demos"][-1]) if len(cum["demos"]) else 0
+        n_online = int(cum["online"][-1]) if len(cum["online"]) else 0
+        if n_demo + n_online == 0:
             raise ValueError("the replay is empty")
-        flat = self.rng.integers(0, self._cum[-1], size=batch_size)
-        which = np.searchsorted(self._cum, flat, side="right")
-        t = flat - np.concatenate([[0], self._cum[:-1]])[which]
-        image_keys = ("rgb", "depth", "gripper") if self.use_depth else ("rgb", "gripper")
-        obs = {k: np.stack([eps[e][k][s] for e, s in zip(which, t)]) for k in image_keys}
-        nxt = {k: np.stack([eps[e][k][s + 1] for e, s in zip(which, t)]) for k in image_keys}
+        if n_online == 0:
+            return batch_size, 0
+        if n_demo == 0:
+            return 0, batch_size
+        if self.demo_fraction is None:
+            k = int(self.rng.binomial(batch_size, n_demo / (n_demo + n_online)))
+        else:
+            k = int(round(self.demo_fraction * batch_size))
+        return k, batch_size - k
+
+    def sample(self, batch_size: int) -> dict[str, Any]:
+        """A batch: ``obs``, ``action``, ``reward`` (n-step), ``discount`` (bootstrap factor),
+        ``next_obs`` (n steps on), ``terminated``, ``mc_return`` (return-to-go) and ``is_demo``."""
+        k, m = self.split(batch_size)
+        picks = (self._draw("demos", k) if k else []) + (self._draw("online", m) if m else [])
+        if self.state_obs:
+            obs_keys: tuple[str, ...] = ("state", "gripper")
+        else:
+            obs_keys = ("rgb", "depth", "gripper") if self.use_depth else ("rgb", "gripper")
+        nxt_t = [int(e["nstep_next"][s]) for e, s in picks]
         return {
-            "obs": obs,
-            "next_obs": nxt,
-            "action": np.stack([eps[e]["action"][s] for e, s in zip(which, t)]).astype(np.float32),
-            "reward": np.array([eps[e]["reward"][s] for e, s in zip(which, t)], np.float32),
-            "terminated": np.array([eps[e]["terminated"][s] for e, s in zip(which, t)], bool),
+            "obs": {key: np.stack([e[key][s] for e, s in picks]) for key in obs_keys},
+            "next_obs": {key: np.stack([e[key][n] for (e, _), n in zip(picks, nxt_t)]) for key in obs_keys},
+            "action": np.stack([e["action"][s] for e, s in picks]).astype(np.float32),
+            "reward": np.array([e["nstep_reward"][s] for e, s in picks], np.float32),
+            "discount": np.array([e["nstep_discount"][s] for e, s in picks], np.float32),
+            "terminated": np.array([e["terminated"][s] for e, s in picks], bool),
+            "mc_return": np.array([e["return_to_go"][s] for e, s in picks], np.float32),
+            "is_demo": np.arange(batch_size) < k,
         }
 
     def state_dict(self) -> dict[str, Any]:

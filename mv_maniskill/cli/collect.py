@@ -49,11 +49,13 @@ class CollectConfig:
     """Cameras to record, in this order."""
     depth: bool = True
     """Record depth images too (obs_mode rgb+depth); with --no-depth only rgb."""
+    state: bool = False
+    """Record the privileged state observation instead of images (for the state_mlp diagnosis only)."""
     progress: bool = True
     """Show a progress bar."""
 
     def __post_init__(self) -> None:
-        self.obs_mode = "rgb+depth" if self.depth else "rgb"
+        self.obs_mode = "state" if self.state else ("rgb+depth" if self.depth else "rgb")
 
 
 def validate(cfg: CollectConfig) -> None:
@@ -84,6 +86,7 @@ def folder_meta(cfg: CollectConfig, policy, max_episode_steps: int | None) -> di
         "obs_mode": cfg.obs_mode,
         "seed": cfg.seed,
         "max_episode_steps": max_episode_steps,
+        "step_penalty": itf.DEFAULT_STEP_PENALTY,
         "policy": policy_settings(policy),
     }
     return json.loads(json.dumps(meta))

@@ -47,6 +47,16 @@ class EvalConfig:
     """Show a progress bar."""
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score 95 % interval of a success rate (sensible at 0 and n successes, unlike p +- 2 SE)."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
 def all_subsets(views: tuple[str, ...]) -> list[tuple[str, ...]]:
     """Non-empty subsets of ``views``, largest first, each in the order of ``views`` (Table I's columns)."""
     return [c for k in range(len(views), 0, -1) for c in itertools.combinations(views, k)]
@@ -90,8 +100,19 @@ def load_run(run: Path):
         resolution=c["resolution"],
         embed_dim=c["embed_dim"],
         channels=c["channels"],
+        layer_norm=c.get("layer_norm", False),  # runs from before LayerNorm existed have none
     )
-    qnet = build_qnetwork(cfg.encoder, len(cfg.views), cfg.resolution, cfg.embed_dim, cfg.channels)
+    weights = ckpt["learner"]["q"]
+    state_dim = int(weights["encoder.mlp.0.weight"].shape[1]) if "encoder.mlp.0.weight" in weights else None
+    qnet = build_qnetwork(
+        cfg.encoder,
+        len(cfg.views),
+        cfg.resolution,
+        cfg.embed_dim,
+        cfg.channels,
+        cfg.layer_norm,
+        state_dim,
+    )
     try:
         qnet.load_state_dict(ckpt["learner"]["q"])
     except RuntimeError as e:
@@ -127,6 +148,7 @@ def run(cfg: EvalConfig) -> list[dict]:
             )
             n = int(m["eval/episodes"])
             p = m["eval/success"]
+            lo, hi = wilson_interval(round(p * n), n)
             rows.append(
                 dict(
                     views="+".join(sub),
@@ -134,6 +156,8 @@ def run(cfg: EvalConfig) -> list[dict]:
                     episodes=n,
                     success=p,
                     stderr=float(np.sqrt(p * (1 - p) / n)),
+                    wilson_low=lo,
+                    wilson_high=hi,
                     mean_return=m["eval/return"],
                     mean_length=m["eval/length"],
                     wall_s=time.perf_counter() - t,
@@ -156,10 +180,12 @@ def run(cfg: EvalConfig) -> list[dict]:
     print(
         f"\n{tcfg.task}, encoder {tcfg.encoder}, {env_steps} env steps, {cfg.episodes} episodes per subset\n"
     )
-    print("| views at runtime | success | episodes |")
-    print("|---|---:|---:|")
+    print("| views at runtime | success | Wilson 95 % | episodes |")
+    print("|---|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['views']} | {100 * r['success']:.1f} % ± {100 * r['stderr']:.1f} | {r['episodes']} |")
+        print(
+            f"| {r['views']} | {100 * r['success']:.1f} % | {100 * r['wilson_low']:.1f}-{100 * r['wilson_high']:.1f} | {r['episodes']} |"
+        )
     print(f"\nwrote {out / 'eval_subsets.csv'} and {out / 'eval_subsets.png'}")
     return rows
 

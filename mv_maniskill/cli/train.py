@@ -33,7 +33,12 @@ from mv_maniskill import interface
 from mv_maniskill.agents import build_qnetwork
 from mv_maniskill.agents.cem import CEMConfig, CEMSampler
 from mv_maniskill.agents.collect import Collector, ExplorationConfig, QPolicy, evaluate
-from mv_maniskill.agents.encoders import ENCODERS, SINGLE_VIEW_ENCODERS, encoder_class
+from mv_maniskill.agents.encoders import (
+    ENCODERS,
+    PRIVILEGED_ENCODERS,
+    SINGLE_VIEW_ENCODERS,
+    encoder_class,
+)
 from mv_maniskill.agents.learner import Learner, LearnerConfig, set_deterministic
 from mv_maniskill.agents.replay import EpisodeReplay
 from mv_maniskill.data import EpisodeDir, atomic_write_bytes, atomic_write_text
@@ -56,7 +61,8 @@ class TrainConfig:
     task: str = SYNTHETIC_TASK
     """Task id: MVSynthetic-v0 (built-in synthetic env) or a task of mv_maniskill.envs."""
     encoder: str = "mv_dropout"
-    """Encoder name: sv_shoulder, sv_rgbd, mv_towers, mv_siamese, mv_dropout or mv_qagg."""
+    """Encoder name: sv_shoulder, sv_rgbd, mv_towers, mv_siamese, mv_dropout or mv_qagg; state_mlp reads
+    privileged object positions instead of images (a diagnosis of the RL recipe, never a paper result)."""
     views: tuple[str, ...] | None = None
     """Camera names the agent sees; default shoulder for sv_* encoders, all cameras otherwise."""
     resolution: int | None = None
@@ -74,15 +80,21 @@ class TrainConfig:
     """Width of the tower embeddings and of the Q-network's dense layers."""
     channels: int = 32
     """Channels of every conv layer of a tower."""
+    layer_norm: bool = True
+    """LayerNorm in the Q-network's dense layers (RLPD)."""
+    step_penalty: float = interface.DEFAULT_STEP_PENALTY
+    """Reward paid every step, by the env and in the replay (demonstration rewards are recomputed with it)."""
+    demo_fraction: float | None = 0.5
+    """Share of every batch drawn from the demonstrations once online episodes exist (RLPD); None: uniform."""
     total_env_steps: int = 20_000
     """Environment transitions to collect in total (may be raised on resume)."""
     updates_per_step: float = 1.0
     """Gradient updates per collected transition."""
     learning_starts: int = 256
+    """Transitions in the replay (demonstrations included) before updates start."""
     offline_updates: int = 0
     """Gradient updates on the demonstration replay alone before the first online step (QT-Opt's
     offline phase); online updates then continue at updates_per_step on top of these."""
-    """Transitions in the replay (demonstrations included) before updates start."""
     seed: int = 0
     """Seed of everything (envs, networks, replay sampling, CEM, exploration)."""
     deterministic: bool = False
@@ -123,6 +135,8 @@ class TrainConfig:
 
     @property
     def obs_mode(self) -> str:
+        if self.encoder in PRIVILEGED_ENCODERS:
+            return "state"
         return "rgb+depth" if self.uses_depth else "rgb"
 
     @property
@@ -139,6 +153,10 @@ class TrainConfig:
         if not cls.min_views <= len(self.views) <= cls.max_views:
             raise UsageError(
                 f"encoder {self.encoder} takes {cls.max_views} view(s), got {len(self.views)}: {', '.join(self.views)}"
+            )
+        if self.encoder in PRIVILEGED_ENCODERS and self.task == SYNTHETIC_TASK:
+            raise UsageError(
+                f"{self.encoder} needs a simulated task with a state observation, not {SYNTHETIC_TASK}"
             )
         if self.backend not in ("cpu", "gpu"):
             raise UsageError(f"unknown backend {self.backend!r}; valid backends are cpu, gpu")
@@ -178,6 +196,7 @@ def make_envs(cfg: TrainConfig, num_envs: int):
             obs_mode=cfg.obs_mode,
             resolution=cfg.resolution,
             cameras=cfg.views,
+            step_penalty=cfg.step_penalty,
         )
     except (ValueError, KeyError) as e:
         raise UsageError(f"cannot make task {cfg.task!r}: {e}") from None
@@ -231,30 +250,55 @@ class MetricsLog:
 
 
 def plot_curve(log: MetricsLog, path: Path, title: str) -> None:
-    """Draw eval/collect success over env steps and the TD loss over updates to ``path`` (PNG)."""
+    """Draw the learning curve to ``path`` (PNG): success against env steps and against wall time,
+    Q-values against the Monte-Carlo returns of the same replay samples (over-estimation shows as a
+    gap), and the greedy episodes' length and share ended by the terminate command."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     series: dict[str, list[tuple[float, float]]] = {}
+    wall: dict[float, float] = {}
     for r in log.rows():
-        x = float(r["update"] if r["key"].startswith("losses/") else r["env_step"])
+        x = float(r["update"] if r["key"].startswith(("losses/", "q/")) else r["env_step"])
         series.setdefault(r["key"], []).append((x, float(r["value"])))
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+        if r["key"] == "time/total_s":
+            wall[float(r["env_step"])] = float(r["value"]) / 60
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    (a1, a2), (a3, a4) = axes
     for key in ("eval/success", "collect/success"):
         if key in series:
             xs, ys = zip(*series[key])
-            a1.plot(xs, ys, marker="o" if key.startswith("eval") else None, label=key)
+            style = dict(marker="o") if key.startswith("eval") else {}
+            a1.plot(xs, ys, label=key, **style)
+            pts = [(wall[x], y) for x, y in series[key] if x in wall]
+            if pts:
+                a2.plot(*zip(*pts), label=key, **style)
     a1.set_xlabel("env steps")
-    a1.set_ylabel("success rate")
-    a1.set_ylim(-0.02, 1.02)
-    a1.legend()
-    if "losses/td" in series:
-        xs, ys = zip(*series["losses/td"])
-        a2.plot(xs, ys, lw=0.8)
-    a2.set_xlabel("updates")
-    a2.set_ylabel("losses/td")
+    a2.set_xlabel("wall time (min, all sessions of the run)")
+    for a in (a1, a2):
+        a.set_ylabel("success rate")
+        a.set_ylim(-0.02, 1.02)
+        a.legend(fontsize=8)
+    for key in ("q/mean", "q/target_mean", "q/mc_return_mean", "q/random_action_mean"):
+        if key in series:
+            xs, ys = zip(*series[key])
+            a3.plot(xs, ys, label=key, lw=0.9)
+    a3.set_xlabel("updates")
+    a3.set_ylabel("Q / return on replay batches")
+    a3.legend(fontsize=8)
+    if "eval/length" in series:
+        xs, ys = zip(*series["eval/length"])
+        a4.plot(xs, ys, marker="o", label="eval/length")
+        a4.set_ylabel("greedy episode length (steps)")
+    if "eval/terminated" in series:
+        b = a4.twinx()
+        xs, ys = zip(*series["eval/terminated"])
+        b.plot(xs, ys, marker="s", color="tab:red", label="eval/terminated")
+        b.set_ylim(-0.02, 1.02)
+        b.set_ylabel("share ended by terminate", color="tab:red")
+    a4.set_xlabel("env steps")
     fig.suptitle(title)
     fig.tight_layout()
     buf = io.BytesIO()
@@ -317,8 +361,15 @@ class Trainer:
         self.view_idx = list(range(len(cfg.views)))  # the envs render only cfg.views, in that order
         self.run_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.run_dir / "config.json", json.dumps(cfg.to_dict(), indent=2))
+        state_dim = self.state_dim()
         self.qnet = build_qnetwork(
-            cfg.encoder, len(cfg.views), cfg.resolution, cfg.embed_dim, cfg.channels
+            cfg.encoder,
+            len(cfg.views),
+            cfg.resolution,
+            cfg.embed_dim,
+            cfg.channels,
+            cfg.layer_norm,
+            state_dim,
         ).to(cfg.device)
         self.cem = CEMSampler(cfg.cem)
         self.learner = Learner(self.qnet, cfg.learner, self.cem, seed=cfg.seed)
@@ -332,10 +383,14 @@ class Trainer:
         self.episodes = EpisodeDir(self.run_dir / "episodes", meta)
         self.replay = EpisodeReplay(
             cfg.replay_episodes,
-            (len(cfg.views), cfg.resolution, cfg.resolution),
+            (state_dim,) if state_dim else (len(cfg.views), cfg.resolution, cfg.resolution),
             max_episode_steps(self.envs),
             cfg.uses_depth,
             seed=cfg.seed,
+            gamma=cfg.learner.gamma,
+            n_step=cfg.learner.n_step,
+            step_penalty=cfg.step_penalty,
+            demo_fraction=cfg.demo_fraction,
         )
         self.load_demos()
         if cfg.offline_updates > 0 and len(self.replay) < cfg.learning_starts:
@@ -346,6 +401,8 @@ class Trainer:
         self.log = MetricsLog(self.run_dir / "metrics.csv")
         self.env_steps = 0
         self.episodes_written = 0
+        self.wall_before = 0.0
+        self.started: float | None = None
         self.collect_rng_state = None
         if ckpt is not None:
             self.restore(ckpt)
@@ -363,6 +420,12 @@ class Trainer:
             self.collector.rng.bit_generator.state = self.collect_rng_state
         self.base_steps = self.env_steps
         self.recent_success: list[float] = []
+
+    def state_dim(self) -> int | None:
+        """Size of the flat state observation for ``state_mlp``; None for image encoders."""
+        if self.cfg.encoder not in PRIVILEGED_ENCODERS:
+            return None
+        return int(self.envs.single_observation_space.shape[0])
 
     def load_demos(self) -> None:
         cfg = self.cfg
@@ -393,6 +456,7 @@ class Trainer:
     def restore(self, ckpt: dict[str, Any]) -> None:
         self.env_steps = int(ckpt["env_steps"])
         self.episodes_written = int(ckpt["episodes_written"])
+        self.wall_before = float(ckpt.get("wall_s", 0.0))
         self.discard_after(self.episodes_written, self.env_steps)
         self.replay.restore_online(self.episodes, self.episodes_written, self.cfg.views)
         self.replay.load_state_dict(ckpt["replay"])
@@ -405,6 +469,7 @@ class Trainer:
             "config": self.cfg.to_dict(),
             "env_steps": self.env_steps,
             "episodes_written": self.episodes_written,
+            "wall_s": self.wall_before + (time.time() - self.started if self.started else 0.0),
             "learner": self.learner.state_dict(),
             "replay": self.replay.state_dict(),
             "policy_generator": self.policy_generator.get_state(),
@@ -450,6 +515,7 @@ class Trainer:
 
         cfg = self.cfg
         start, t_up = time.time(), 0.0
+        self.started = start
         next_eval = (self.env_steps // cfg.eval_interval + 1) * cfg.eval_interval
         next_ckpt = (self.env_steps // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
         last: dict[str, float] = {}
@@ -488,6 +554,7 @@ class Trainer:
                 row["time/env_steps_per_s"] = (self.env_steps - self.base_steps) / max(elapsed, 1e-9)
                 row["time/update_s"] = t_up
                 row["time/elapsed_s"] = elapsed
+                row["time/total_s"] = self.wall_before + elapsed
                 self.log.log(self.env_steps, self.learner.updates, row)
                 plot_curve(self.log, self.run_dir / "learning_curve.png", self.run_dir.name)
                 bar.set_postfix(success=f"{last['eval/success']:.2f}", updates=self.learner.updates)

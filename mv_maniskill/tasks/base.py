@@ -40,7 +40,8 @@ class MVBinEnv(BaseEnv):
     - ``resolution``: camera width = height in pixels (default 64);
     - ``paper_action``: use the paper's action (see :mod:`mv_maniskill.interface`); default True, needs
       ``control_mode="pd_ee_delta_pos"``; with False the robot controller's own action is used;
-    - ``step_penalty`` (default 0.05) and ``max_step`` (metres per unit of displacement action, 0.03).
+    - ``step_penalty`` (default :data:`mv_maniskill.interface.DEFAULT_STEP_PENALTY`) and ``max_step``
+      (metres per unit of displacement action, default 0.1).
     """
 
     SUPPORTED_ROBOTS = ["kuka_iiwa14_gripper"]
@@ -269,7 +270,13 @@ class MVBinEnv(BaseEnv):
 
     def _get_obs_extra(self, info: dict):
         if self.obs_mode in ("state", "state_dict"):
-            return self._privileged_state()
+            state = self._privileged_state()
+            tcp = state["tcp_pos"]
+            for k, v in list(state.items()):  # as ManiSkill's own tasks do (tcp_to_obj_pos)
+                if k != "tcp_pos":
+                    rel = v.reshape(len(v), -1, 3) - tcp[:, None, :]
+                    state[f"tcp_to_{k}"] = rel.flatten(1)
+            return state
         return dict()
 
     def _privileged_state(self) -> dict[str, torch.Tensor]:
@@ -326,6 +333,10 @@ class MVBinEnv(BaseEnv):
         self._paper_gripper_closed = closed
         self._terminate_cmd = term
         delta = a[:, :3] * self.max_step * (~term).float()[:, None]
+        tcp = self.agent.tcp_pos
+        lo = torch.tensor(sc.WORKSPACE_LOW, device=self.device)
+        hi = torch.tensor(sc.WORKSPACE_HIGH, device=self.device)
+        delta = torch.maximum(torch.minimum(tcp + delta, hi), lo) - tcp
         grip = torch.where(closed, -1.0, 1.0)[:, None]
         return torch.cat([delta, grip], dim=1)
 

@@ -1,0 +1,29 @@
+"""Random-shift image augmentation (DrQ, Kostrikov et al. 2021), per view.
+
+Each image of a batch (B, V, H, W, C) is shifted by an integer offset drawn uniformly from
+``[-pad, pad]`` in each axis, independently per sample and per view, with edge pixels repeated
+(DrQ's replicate padding followed by a random crop). RGB and depth of one view share the offset.
+Images keep their dtype (uint8 / uint16) and shape; ``pad = 0`` is the identity.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def random_shift(images: list[Tensor], pad: int, generator: torch.Generator) -> list[Tensor]:
+    """Shift every image tensor in ``images`` (each (B, V, H, W, C), same B, V, H, W) by one offset
+    per (sample, view) drawn from ``generator``; returns new tensors of the same shapes and dtypes."""
+    if pad < 0:
+        raise ValueError(f"random shift needs pad >= 0, got {pad}")
+    if pad == 0 or not images:
+        return list(images)
+    b, v, h, w = images[0].shape[:4]
+    dev = images[0].device
+    shift = torch.randint(-pad, pad + 1, (2, b, v), generator=generator).to(dev)
+    ys = (torch.arange(h, device=dev)[None, None, :] + shift[0][..., None]).clamp(0, h - 1)  # (B, V, H)
+    xs = (torch.arange(w, device=dev)[None, None, :] + shift[1][..., None]).clamp(0, w - 1)  # (B, V, W)
+    bi = torch.arange(b, device=dev)[:, None, None, None]
+    vi = torch.arange(v, device=dev)[None, :, None, None]
+    return [img[bi, vi, ys[..., :, None], xs[..., None, :]] for img in images]

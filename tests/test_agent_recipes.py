@@ -1,0 +1,142 @@
+"""The sample-efficiency recipes, worked by hand: n-step returns and the Monte-Carlo bound on a
+3-step episode, recomputed rewards, the demonstration share of a batch, random-shift augmentation,
+the conservative term, and LayerNorm."""
+
+import numpy as np
+import pytest
+import torch
+
+from mv_maniskill.agents import build_qnetwork
+from mv_maniskill.agents.augment import random_shift
+from mv_maniskill.agents.learner import Learner, LearnerConfig
+from mv_maniskill.agents.replay import EpisodeReplay
+from mv_maniskill.agents.targets import nstep_returns, returns_to_go, td_targets
+from mv_maniskill.data import EpisodeDir
+
+CAMS = ["shoulder", "left", "right"]
+
+
+def episode(t: int, tag: int, success: bool, truncated: bool = False, res: int = 4):
+    """Frame k has every pixel = tag * 10 + k (to identify the sampled step); stored rewards are junk."""
+    frames = np.arange(t + 1, dtype=np.uint8) + tag * 10
+    end = np.zeros(t, bool)
+    end[-1] = True
+    return {
+        "rgb": np.broadcast_to(frames[:, None, None, None, None], (t + 1, 3, res, res, 3)).copy(),
+        "gripper": np.zeros((t + 1, 1), np.float32),
+        "action": np.zeros((t, 6), np.float32),
+        "reward": np.full(t, -0.05, np.float32),  # collected under another penalty
+        "terminated": end & (not truncated),
+        "truncated": end & truncated,
+        "success": np.array(success),
+        "seed": np.array(tag),
+    }
+
+
+def test_three_step_episode_by_hand():
+    # penalty 0.1, success at the end: r = (-0.1, -0.1, 0.9); gamma 0.9
+    # returns to go: G2 = 0.9, G1 = -0.1 + 0.9 * 0.9 = 0.71, G0 = -0.1 + 0.9 * 0.71 = 0.539
+    r = np.array([-0.1, -0.1, 0.9], np.float32)
+    np.testing.assert_allclose(returns_to_go(r, 0.9), [0.539, 0.71, 0.9], rtol=1e-6)
+    # 2-step, terminated at the end:
+    #   t=0: R = -0.1 + 0.9 * -0.1 = -0.19, bootstrap from s2 with 0.9^2 = 0.81
+    #   t=1: R = -0.1 + 0.9 * 0.9 = 0.71, the episode ends by terminate: no bootstrap (s3)
+    #   t=2: R = 0.9, no bootstrap (s3)
+    R, d, nxt = nstep_returns(r, np.array([False, False, True]), 0.9, 2)
+    np.testing.assert_allclose(R, [-0.19, 0.71, 0.9], rtol=1e-6)
+    np.testing.assert_allclose(d, [0.81, 0.0, 0.0])
+    np.testing.assert_array_equal(nxt, [2, 3, 3])
+    # the same episode cut by the time limit bootstraps from its final observation: d = 0.81, 0.81, 0.9
+    _, d, nxt = nstep_returns(r, np.array([False, False, False]), 0.9, 2)
+    np.testing.assert_allclose(d, [0.81, 0.81, 0.9], rtol=1e-6)
+    np.testing.assert_array_equal(nxt, [2, 3, 3])
+    # targets at t=0 with Q1' = 0.5, Q2' = 0.3: TD = -0.19 + 0.81 * 0.3 = 0.053; the MC bound lifts it
+    # to G0 = 0.539 (what the episode really earned)
+    td = td_targets(torch.tensor([-0.19]), torch.tensor([0.81]), torch.tensor([0.5]), torch.tensor([0.3]))
+    torch.testing.assert_close(td, torch.tensor([0.053]))
+    assert torch.maximum(td, torch.tensor([0.539])).item() == pytest.approx(0.539)
+
+
+def test_replay_recomputes_rewards_and_serves_nstep_and_mc(tmp_path):
+    replay = EpisodeReplay(4, (3, 4, 4), 10, seed=0, gamma=0.9, n_step=2, step_penalty=0.1)
+    replay.add(episode(3, tag=1, success=True))
+    b = replay.sample(500)
+    t = b["obs"]["rgb"][:, 0, 0, 0, 0].astype(int) - 10
+    nxt = b["next_obs"]["rgb"][:, 0, 0, 0, 0].astype(int) - 10
+    expect_r = np.array([-0.19, 0.71, 0.9])
+    np.testing.assert_allclose(b["reward"], expect_r[t], rtol=1e-6)
+    np.testing.assert_allclose(b["discount"], np.array([0.81, 0.0, 0.0])[t], atol=1e-7)
+    np.testing.assert_allclose(b["mc_return"], np.array([0.539, 0.71, 0.9])[t], rtol=1e-6)
+    np.testing.assert_array_equal(nxt, np.array([2, 3, 3])[t])
+    assert set(t.tolist()) == {0, 1, 2}
+    # a failed episode earns only penalties: G = -0.1, -0.19, -0.271 (step 2, 1, 0)
+    replay = EpisodeReplay(4, (3, 4, 4), 10, seed=0, gamma=0.9, n_step=1, step_penalty=0.1)
+    replay.add(episode(3, tag=2, success=False))
+    b = replay.sample(200)
+    t = b["obs"]["rgb"][:, 0, 0, 0, 0].astype(int) - 20
+    np.testing.assert_allclose(b["mc_return"], np.array([-0.271, -0.19, -0.1])[t], rtol=1e-5)
+    np.testing.assert_allclose(b["reward"], -0.1)
+
+
+def test_demo_share_is_exact(tmp_path):
+    demos = EpisodeDir(tmp_path / "demos", {"cameras": CAMS})
+    for i in range(3):
+        demos.write(i, episode(4, tag=i, success=True))
+    replay = EpisodeReplay(10, (3, 4, 4), 10, seed=0, demo_fraction=0.25)
+    replay.add_demos(demos, CAMS)
+    # no online episode yet: the whole batch comes from the demonstrations
+    assert replay.split(64) == (64, 0)
+    for tag in range(5, 20):  # 15 online episodes: 60 online against 12 demo transitions
+        replay.add(episode(4, tag=tag, success=False))
+    for _ in range(5):
+        b = replay.sample(64)
+        tags = b["obs"]["rgb"][:, 0, 0, 0, 0].astype(int) // 10
+        assert (tags < 3).sum() == 16 and b["is_demo"].sum() == 16
+        np.testing.assert_array_equal(tags < 3, b["is_demo"])
+
+
+def test_random_shift_identity_shapes_and_offsets():
+    g = torch.Generator().manual_seed(0)
+    rgb = torch.randint(0, 256, (5, 3, 8, 8, 3), dtype=torch.uint8)
+    depth = torch.randint(0, 3000, (5, 3, 8, 8, 1)).to(torch.uint16)
+    same = random_shift([rgb, depth], 0, g)
+    assert same[0] is rgb and same[1] is depth
+    out_rgb, out_depth = random_shift([rgb, depth], 2, g)
+    assert out_rgb.shape == rgb.shape and out_rgb.dtype == torch.uint8
+    assert out_depth.shape == depth.shape and out_depth.dtype == torch.uint16
+    # every (sample, view) image is its input shifted by one (dy, dx) in [-2, 2]^2 with edges repeated,
+    # and rgb and depth of a view share it
+    for b in range(5):
+        for v in range(3):
+            found = []
+            for dy in range(-2, 3):
+                for dx in range(-2, 3):
+                    ys = (torch.arange(8) + dy).clamp(0, 7)
+                    xs = (torch.arange(8) + dx).clamp(0, 7)
+                    ok_rgb = torch.equal(out_rgb[b, v], rgb[b, v][ys][:, xs])
+                    ok_depth = torch.equal(out_depth[b, v], depth[b, v][ys][:, xs])
+                    if ok_rgb and ok_depth:
+                        found.append((dy, dx))
+            assert found, f"sample {b} view {v} is no shift of its input"
+
+
+def test_conservative_term_pushes_random_actions_down_and_layer_norm_is_there():
+    torch.manual_seed(0)
+    q = build_qnetwork("state_mlp", 3, 8, embed_dim=16, layer_norm=True, state_dim=4)
+    assert any(isinstance(m, torch.nn.LayerNorm) for m in q.modules())
+    learner = Learner(q, LearnerConfig(batch_size=32, conservative_weight=1.0, mc_bound=False))
+    rng = np.random.default_rng(0)
+    state = rng.normal(size=(32, 4)).astype(np.float32)
+    batch = {
+        "obs": {"state": state, "gripper": np.zeros((32, 1), np.float32)},
+        "next_obs": {"state": state, "gripper": np.zeros((32, 1), np.float32)},
+        "action": np.zeros((32, 6), np.float32),
+        "reward": np.ones(32, np.float32),  # the data's action earns 1 and ends the episode
+        "discount": np.zeros(32, np.float32),
+    }
+    first = learner.update(batch)
+    for _ in range(150):
+        last = learner.update(batch)
+    # the data action is pulled to its target 1, random actions toward 0
+    assert last["q/mean"] > 0.85 and last["q/random_action_mean"] < 0.2
+    assert last["q/random_action_mean"] < first["q/random_action_mean"]
