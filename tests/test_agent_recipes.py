@@ -124,7 +124,8 @@ def test_conservative_term_pushes_random_actions_down_and_layer_norm_is_there():
     torch.manual_seed(0)
     q = build_qnetwork("state_mlp", 3, 8, embed_dim=16, layer_norm=True, state_dim=4)
     assert any(isinstance(m, torch.nn.LayerNorm) for m in q.modules())
-    learner = Learner(q, LearnerConfig(batch_size=32, conservative_weight=1.0, mc_bound=False))
+    cfg = LearnerConfig(batch_size=32, conservative_weight=1.0, mc_bound=False, conservative_policy=False)
+    learner = Learner(q, cfg)
     rng = np.random.default_rng(0)
     state = rng.normal(size=(32, 4)).astype(np.float32)
     batch = {
@@ -140,3 +141,56 @@ def test_conservative_term_pushes_random_actions_down_and_layer_norm_is_there():
     # the data action is pulled to its target 1, random actions toward 0
     assert last["q/mean"] > 0.85 and last["q/random_action_mean"] < 0.2
     assert last["q/random_action_mean"] < first["q/random_action_mean"]
+
+
+def test_bf16_and_float32_learners_agree_on_a_fixed_batch():
+    from mv_maniskill.agents.learner import bf16_supported
+
+    if not bf16_supported(torch.device("cpu")):
+        pytest.skip("this CPU has no native bfloat16 (AMX / AVX-512-BF16); the learner falls back to float32")
+    rng = np.random.default_rng(0)
+
+    def obs():
+        return {
+            "rgb": rng.integers(0, 256, (16, 3, 16, 16, 3), dtype=np.uint8),
+            "gripper": rng.integers(0, 2, (16, 1)).astype(np.float32),
+        }
+
+    batch = {
+        "obs": obs(),
+        "next_obs": obs(),
+        "action": rng.uniform(0, 1, (16, 6)).astype(np.float32),
+        "reward": np.full(16, -0.005, np.float32),
+        "discount": np.full(16, 0.98, np.float32),
+        "mc_return": rng.uniform(0, 0.5, 16).astype(np.float32),
+    }
+    out = {}
+    for precision in ("float32", "bfloat16"):
+        torch.manual_seed(0)
+        q = build_qnetwork("mv_towers", 3, 16, embed_dim=16, channels=8, layer_norm=True)
+        learner = Learner(q, LearnerConfig(precision=precision, augment_pad=0), seed=0)
+        assert learner.precision == precision
+        m = learner.update(batch)
+        out[precision] = (
+            m,
+            learner.q_values(
+                {k: torch.as_tensor(v) for k, v in batch["obs"].items()}, torch.as_tensor(batch["action"])
+            ),
+        )
+    (m32, q32), (m16, q16) = out["float32"], out["bfloat16"]
+    # bfloat16 keeps 8 bits of mantissa: Q-values (probabilities) agree to 0.02, the TD loss to 2 %
+    assert (q32 - q16).abs().max() < 0.02
+    assert abs(m32["losses/td"] - m16["losses/td"]) < 0.02 * m32["losses/td"]
+
+
+def test_concat_head_scores_every_action_and_bad_merge_is_refused():
+    q = build_qnetwork("state_mlp", 3, 8, embed_dim=16, layer_norm=True, state_dim=4, merge="concat")
+    st = q.encode({"state": torch.randn(5, 4), "gripper": torch.zeros(5, 1)})
+    a = torch.rand(5, 7, 6)
+    full = q.score(st, a)
+    assert full.shape == (5, 7) and torch.isfinite(full).all()
+    # each action is scored on its own: scoring them one at a time gives the same logits
+    single = torch.cat([q.score(st, a[:, k : k + 1]) for k in range(7)], 1)
+    torch.testing.assert_close(full, single)
+    with pytest.raises(ValueError, match="valid merges are add, concat"):
+        build_qnetwork("state_mlp", 3, 8, state_dim=4, merge="multiply")

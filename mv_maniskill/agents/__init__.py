@@ -24,10 +24,11 @@ def build_qnetwork(
     channels: int = 32,
     layer_norm: bool = False,
     state_dim: int | None = None,
+    merge: str = "add",
 ) -> QNetwork:
     """The Q-network with the encoder registered as ``encoder`` (``state_dim`` for ``state_mlp``)."""
     enc = make_encoder(encoder, num_views, resolution, embed_dim, channels, state_dim=state_dim)
-    return QNetwork(enc, hidden=embed_dim, layer_norm=layer_norm)
+    return QNetwork(enc, hidden=embed_dim, layer_norm=layer_norm, merge=merge)
 
 
 __all__ = [

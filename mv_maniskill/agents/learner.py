@@ -24,7 +24,7 @@ from torch import Tensor
 from mv_maniskill.agents.augment import random_shift
 from mv_maniskill.agents.cem import CEMSampler
 from mv_maniskill.agents.losses import q_loss
-from mv_maniskill.agents.networks import QNetwork, obs_to_tensors
+from mv_maniskill.agents.networks import QNetwork, State, obs_to_tensors
 from mv_maniskill.agents.targets import DEFAULT_GAMMA, compute_targets
 from mv_maniskill.interface import ACTION_DIM
 
@@ -53,6 +53,10 @@ class LearnerConfig:
     """Weight of the term regressing random actions' Q-values toward 0 (0 disables it)."""
     conservative_samples: int = 4
     """Uniformly random actions per state for the conservative term."""
+    conservative_policy: bool = True
+    """Also regress the action the greedy policy (CEM on the online network) picks in each replay state
+    toward 0, as CQL pushes down the policy's actions: uniform samples rarely land near the data, so
+    without it the maximiser still finds over-valued actions just beside the demonstrations."""
     augment_pad: int = 4
     """Random-shift augmentation of the images by up to this many pixels per view (0 disables it)."""
     precision: Literal["float32", "bfloat16"] = "float32"
@@ -178,6 +182,13 @@ class Learner:
             rand[..., :3] = rand[..., :3] * 2 - 1
             rand[..., 3:] = (rand[..., 3:] < 0.5).float()
             actions = torch.cat([actions, rand], 1)
+            if c.conservative_policy:
+                frozen = State(state.embedding.detach(), state.weight, state.gripper)
+                with torch.no_grad(), autocast(self.precision, self.device):
+                    picked, _ = self.cem.select(
+                        lambda a: self.q.score(frozen, a), n, self.generator, self.device
+                    )
+                actions = torch.cat([actions, picked[:, None]], 1)
         with autocast(self.precision, self.device):
             all_logits = self.q.score(state, actions).float()
         logits = all_logits[:, 0]
@@ -187,7 +198,11 @@ class Learner:
             cons = q_loss(all_logits[:, 1:], torch.zeros_like(all_logits[:, 1:]))
             loss = td_loss + c.conservative_weight * cons
             metrics["losses/conservative"] = float(cons.detach())
-            metrics["q/random_action_mean"] = float(torch.sigmoid(all_logits[:, 1:].detach()).mean())
+            metrics["q/random_action_mean"] = float(
+                torch.sigmoid(all_logits[:, 1 : 1 + c.conservative_samples].detach()).mean()
+            )
+            if c.conservative_policy:
+                metrics["q/policy_action_mean"] = float(torch.sigmoid(all_logits[:, -1].detach()).mean())
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(

@@ -74,19 +74,35 @@ class ConvTower(nn.Module):
         return self.fc(self.conv(x).flatten(1))
 
 
-class QHead(nn.Module):
-    """``g`` (gripper), ``h`` (action), the additive merge and the dense layers down to one logit."""
+MERGES = ("add", "concat")
 
-    def __init__(self, embed_dim: int = 64, hidden: int = 64, layer_norm: bool = False):
+
+class QHead(nn.Module):
+    """``g`` (gripper), ``h`` (action), the merge and the dense layers down to one logit.
+
+    ``merge="add"`` is the paper's (QT-Opt's) ``f + g + h(a)``; ``"concat"`` feeds ``[f + g, a]`` to the
+    dense layers, the usual critic of continuous-control RL, which represents state-action
+    interactions (move by exactly the offset to the block) with fewer units.
+    """
+
+    def __init__(self, embed_dim: int = 64, hidden: int = 64, layer_norm: bool = False, merge: str = "add"):
         super().__init__()
+        if merge not in MERGES:
+            raise ValueError(f"unknown head merge {merge!r}; valid merges are {', '.join(MERGES)}")
+        self.merge = merge
         norm = (lambda d: nn.LayerNorm(d)) if layer_norm else (lambda d: nn.Identity())
         self.g = nn.Linear(1, embed_dim)
-        self.h = nn.Sequential(nn.Linear(ACTION_DIM, embed_dim), nn.ReLU(), nn.Linear(embed_dim, embed_dim))
         # RLPD (Ball et al. 2023): LayerNorm after each dense layer keeps Q from extrapolating wildly
+        if merge == "add":
+            self.h = nn.Sequential(
+                nn.Linear(ACTION_DIM, embed_dim), nn.ReLU(), nn.Linear(embed_dim, embed_dim)
+            )
+            first: list[nn.Module] = [norm(embed_dim), nn.ReLU(), nn.Linear(embed_dim, hidden)]
+        else:
+            self.h = nn.Identity()
+            first = [nn.Linear(embed_dim + ACTION_DIM, hidden)]
         self.mlp = nn.Sequential(
-            norm(embed_dim),
-            nn.ReLU(),
-            nn.Linear(embed_dim, hidden),
+            *first,
             norm(hidden),
             nn.ReLU(),
             nn.Linear(hidden, hidden),
@@ -97,8 +113,11 @@ class QHead(nn.Module):
 
     def forward(self, state: Tensor, gripper: Tensor, actions: Tensor) -> Tensor:
         """state (B, E), gripper (B, 1), actions (B, N, 6) -> logits (B, N)."""
-        s = state + self.g(gripper)
-        return self.mlp(s[:, None, :] + self.h(actions)).squeeze(-1)
+        s = (state + self.g(gripper))[:, None, :]
+        if self.merge == "add":
+            return self.mlp(s + self.h(actions)).squeeze(-1)
+        x = torch.cat([s.expand(-1, actions.shape[1], -1), actions.to(s.dtype)], -1)
+        return self.mlp(x).squeeze(-1)
 
 
 class State(NamedTuple):
@@ -128,11 +147,11 @@ class QNetwork(nn.Module):
     (``sigmoid``), the paper's "mean of the per view Q-values", returned as the logit of that mean.
     """
 
-    def __init__(self, encoder: nn.Module, hidden: int = 64, layer_norm: bool = False):
+    def __init__(self, encoder: nn.Module, hidden: int = 64, layer_norm: bool = False, merge: str = "add"):
         super().__init__()
         self.encoder = encoder
         self.heads = nn.ModuleList(
-            QHead(encoder.embed_dim, hidden, layer_norm) for _ in range(encoder.num_heads)
+            QHead(encoder.embed_dim, hidden, layer_norm, merge) for _ in range(encoder.num_heads)
         )
 
     @property

@@ -101,6 +101,7 @@ def load_run(run: Path):
         embed_dim=c["embed_dim"],
         channels=c["channels"],
         layer_norm=c.get("layer_norm", False),  # runs from before LayerNorm existed have none
+        head_merge=c.get("head_merge", "add"),
     )
     weights = ckpt["learner"]["q"]
     state_dim = int(weights["encoder.mlp.0.weight"].shape[1]) if "encoder.mlp.0.weight" in weights else None
@@ -112,6 +113,7 @@ def load_run(run: Path):
         cfg.channels,
         cfg.layer_norm,
         state_dim,
+        cfg.head_merge,
     )
     try:
         qnet.load_state_dict(ckpt["learner"]["q"])

@@ -82,6 +82,8 @@ class TrainConfig:
     """Channels of every conv layer of a tower."""
     layer_norm: bool = True
     """LayerNorm in the Q-network's dense layers (RLPD)."""
+    head_merge: str = "add"
+    """How the Q-head joins state and action: add (the paper's f + g + h(a)) or concat ([f + g, a])."""
     step_penalty: float = interface.DEFAULT_STEP_PENALTY
     """Reward paid every step, by the env and in the replay (demonstration rewards are recomputed with it)."""
     demo_fraction: float | None = 0.5
@@ -158,6 +160,8 @@ class TrainConfig:
             raise UsageError(
                 f"{self.encoder} needs a simulated task with a state observation, not {SYNTHETIC_TASK}"
             )
+        if self.head_merge not in ("add", "concat"):
+            raise UsageError(f"unknown head merge {self.head_merge!r}; valid merges are add, concat")
         if self.backend not in ("cpu", "gpu"):
             raise UsageError(f"unknown backend {self.backend!r}; valid backends are cpu, gpu")
         for name in (
@@ -370,6 +374,7 @@ class Trainer:
             cfg.channels,
             cfg.layer_norm,
             state_dim,
+            cfg.head_merge,
         ).to(cfg.device)
         self.cem = CEMSampler(cfg.cem)
         self.learner = Learner(self.qnet, cfg.learner, self.cem, seed=cfg.seed)
