@@ -48,6 +48,10 @@ EPISODE_KEYS = (
 _EP_RE = re.compile(r"^episode_(\d{6})\.npz$")
 
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
 def atomic_write_bytes(path: str | os.PathLike, write) -> None:
     """Call ``write(fileobj)`` on a temporary file next to ``path``, then rename it onto ``path``."""
     path = Path(path)
@@ -58,6 +62,7 @@ def atomic_write_bytes(path: str | os.PathLike, write) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; others may read a run, as with open()
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

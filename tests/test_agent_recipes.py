@@ -144,7 +144,7 @@ def test_conservative_term_pushes_random_actions_down_and_layer_norm_is_there():
 
 
 def test_bf16_and_float32_learners_agree_on_a_fixed_batch():
-    from mv_maniskill.agents.learner import bf16_supported
+    from mv_maniskill.agents.networks import bf16_supported
 
     if not bf16_supported(torch.device("cpu")):
         pytest.skip("this CPU has no native bfloat16 (AMX / AVX-512-BF16); the learner falls back to float32")

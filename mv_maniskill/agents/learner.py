@@ -9,7 +9,6 @@ term that regresses the Q-values of uniformly random actions toward 0, the lowes
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import os
 import random
@@ -24,7 +23,7 @@ from torch import Tensor
 from mv_maniskill.agents.augment import random_shift
 from mv_maniskill.agents.cem import CEMSampler
 from mv_maniskill.agents.losses import q_loss
-from mv_maniskill.agents.networks import QNetwork, State, obs_to_tensors
+from mv_maniskill.agents.networks import QNetwork, State, bf16_supported, obs_to_tensors
 from mv_maniskill.agents.targets import DEFAULT_GAMMA, compute_targets
 from mv_maniskill.interface import ACTION_DIM
 
@@ -60,35 +59,17 @@ class LearnerConfig:
     augment_pad: int = 4
     """Random-shift augmentation of the images by up to this many pixels per view (0 disables it)."""
     precision: Literal["float32", "bfloat16"] = "float32"
-    """Arithmetic of the update's forward passes: bfloat16 autocast (oneDNN, AMX/AVX-512-BF16 on CPU)
-    or float32. bfloat16 falls back to float32, with a warning, on a CPU without bf16 support."""
+    """Arithmetic of the convolutional towers (where the time goes): bfloat16 autocast (oneDNN,
+    AMX/AVX-512-BF16 on CPU) or float32. The Q-head, the CEM scores and the TD targets stay float32:
+    with bfloat16 there too (8 bits of mantissa, steps of 0.004 near 1, coarser than the 0.005 step
+    penalty) the synthetic learning test fell from 0.58 to 0.02. Falls back to float32, with a
+    warning, on a CPU without bf16 support."""
 
     def __post_init__(self) -> None:
         if self.n_step < 1 or self.conservative_samples < 1 or self.augment_pad < 0:
             raise ValueError(
                 f"learner needs n_step >= 1, conservative_samples >= 1, augment_pad >= 0: {self}"
             )
-
-
-def bf16_supported(device: torch.device) -> bool:
-    """Whether bfloat16 autocast runs natively on ``device`` (CUDA, or a CPU with AMX / AVX-512-BF16)."""
-    if device.type == "cuda":
-        return torch.cuda.is_bf16_supported()
-    cpu = getattr(torch, "cpu", None)
-    return bool(
-        cpu is not None
-        and (
-            getattr(cpu, "_is_amx_tile_supported", lambda: False)()
-            or getattr(cpu, "_is_avx512_bf16_supported", lambda: False)()
-        )
-    )
-
-
-def autocast(precision: str, device: torch.device) -> contextlib.AbstractContextManager:
-    """The autocast context of ``precision`` on ``device`` (a no-op for float32)."""
-    if precision == "float32":
-        return contextlib.nullcontext()
-    return torch.autocast(device.type, dtype=torch.bfloat16)
 
 
 def set_deterministic(seed: int, deterministic: bool = True) -> None:
@@ -160,21 +141,18 @@ class Learner:
         b = self.batch_to_tensors(batch)
         c = self.config
         obs, next_obs = self.augment(b["obs"]), self.augment(b["next_obs"])
-        with autocast(self.precision, self.device):
-            target, _ = compute_targets(
-                self.target1,
-                self.target2,
-                self.cem,
-                next_obs,
-                b["reward"],
-                b["discount"],
-                self.generator,
-                b.get("mc_return") if c.mc_bound else None,
-            )
-        target = target.float()
+        target, _ = compute_targets(
+            self.target1,
+            self.target2,
+            self.cem,
+            next_obs,
+            b["reward"],
+            b["discount"],
+            self.generator,
+            b.get("mc_return") if c.mc_bound else None,
+        )
         self.q.train()
-        with autocast(self.precision, self.device):
-            state = self.q.encode(obs)
+        state = self.q.encode(obs)
         actions = b["action"][:, None]
         if c.conservative_weight > 0:
             n = len(target)
@@ -184,13 +162,12 @@ class Learner:
             actions = torch.cat([actions, rand], 1)
             if c.conservative_policy:
                 frozen = State(state.embedding.detach(), state.weight, state.gripper)
-                with torch.no_grad(), autocast(self.precision, self.device):
+                with torch.no_grad():
                     picked, _ = self.cem.select(
                         lambda a: self.q.score(frozen, a), n, self.generator, self.device
                     )
                 actions = torch.cat([actions, picked[:, None]], 1)
-        with autocast(self.precision, self.device):
-            all_logits = self.q.score(state, actions).float()
+        all_logits = self.q.score(state, actions)
         logits = all_logits[:, 0]
         loss = td_loss = q_loss(logits, target)
         metrics: dict[str, float] = {}

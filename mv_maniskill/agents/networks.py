@@ -10,6 +10,7 @@ so CEM scores ``B x N`` actions with ``B`` encoder passes.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Mapping
 from typing import NamedTuple
@@ -25,6 +26,23 @@ OBS_KEYS = frozenset({"rgb", "depth", "gripper"})
 RGB_SCALE = 1 / 255
 DEPTH_SCALE = 1 / 1000
 """Depth arrives in uint16 millimetres; the network sees metres."""
+
+
+def bf16_supported(device: torch.device) -> bool:
+    """Whether bfloat16 autocast runs natively on ``device`` (CUDA, or a CPU with AMX / AVX-512-BF16)."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    cpu = getattr(torch, "cpu", None)
+    amx = getattr(cpu, "_is_amx_tile_supported", lambda: False)
+    avx512_bf16 = getattr(cpu, "_is_avx512_bf16_supported", lambda: False)
+    return bool(cpu is not None and (amx() or avx512_bf16()))
+
+
+def autocast(precision: str, device: torch.device) -> contextlib.AbstractContextManager:
+    """The autocast context of ``precision`` on ``device`` (a no-op for float32)."""
+    if precision == "float32":
+        return contextlib.nullcontext()
+    return torch.autocast(device.type, dtype=torch.bfloat16)
 
 
 def check_obs(obs: Mapping[str, Tensor]) -> None:
@@ -147,6 +165,9 @@ class QNetwork(nn.Module):
     (``sigmoid``), the paper's "mean of the per view Q-values", returned as the logit of that mean.
     """
 
+    tower_precision = "float32"
+    """Arithmetic of the encoder (float32 or bfloat16); the heads always run in float32."""
+
     def __init__(self, encoder: nn.Module, hidden: int = 64, layer_norm: bool = False, merge: str = "add"):
         super().__init__()
         self.encoder = encoder
@@ -175,8 +196,9 @@ class QNetwork(nn.Module):
             emb, weight = self.encoder(obs["state"].float(), None, view_mask)
             return State(emb, weight, obs["gripper"].float())
         check_obs(obs)
-        emb, weight = self.encoder(obs["rgb"], obs.get("depth"), view_mask)
-        return State(emb, weight, obs["gripper"].float())
+        with autocast(self.tower_precision, obs["rgb"].device):
+            emb, weight = self.encoder(obs["rgb"], obs.get("depth"), view_mask)
+        return State(emb.float(), weight, obs["gripper"].float())
 
     def score(self, state: State, actions: Tensor) -> Tensor:
         """Logits (B, N) of actions (B, N, 6) in the encoded states."""
