@@ -38,7 +38,9 @@ def main() -> None:
     if args.command:
         atomic_write_text(args.out / "command.txt", args.command.strip() + "\n")
     size = sum(f.stat().st_size for f in args.out.iterdir()) / 2**20
-    print(f"wrote {args.out} ({size:.1f} MiB): {ckpt['env_steps']} env steps, {ckpt['learner']['updates']} updates")
+    print(
+        f"wrote {args.out} ({size:.1f} MiB): {ckpt['env_steps']} env steps, {ckpt['learner']['updates']} updates"
+    )
 
 
 if __name__ == "__main__":
