@@ -78,6 +78,11 @@ def test_train_resume_and_errors(tmp_path, capsys):
     assert main(TINY + ["--resume", str(tmp_path / "nothing")]) == 2
     assert "no checkpoint" in capsys.readouterr().err
 
+    # a start that fails on bad input leaves no run folder behind
+    bad = tmp_path / "bad_runs"
+    assert main(TINY + ["--demo-dir", str(tmp_path / "nope"), "--output-dir", str(bad)]) == 2
+    assert "not an episode folder" in capsys.readouterr().err and not bad.exists()
+
 
 def test_kill_and_resume(tmp_path):
     run = tmp_path / "k"

@@ -152,3 +152,12 @@ def test_scripted_eval_prints_a_table(capsys):
     out = capsys.readouterr().out
     assert "| MVStackLarge-v1 | oracle | 3 | 100 % ± 0 (3/3) |" in out
     assert exit_code(scripted_eval.main, ["--tasks", "MVNope-v1", "--episodes", "3"]) == 2
+
+
+def test_atomic_writes_are_readable_by_others_as_open_would_make_them(tmp_path):
+    from mv_maniskill.data import atomic_write_text
+
+    umask = os.umask(0)
+    os.umask(umask)
+    atomic_write_text(tmp_path / "a.txt", "x")
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o666 & ~umask

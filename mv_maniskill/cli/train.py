@@ -160,6 +160,10 @@ class TrainConfig:
             raise UsageError(
                 f"{self.encoder} needs a simulated task with a state observation, not {SYNTHETIC_TASK}"
             )
+        if self.demo_dir is not None and not (Path(self.demo_dir) / "meta.json").exists():
+            raise UsageError(
+                f"demo_dir: {self.demo_dir} is not an episode folder (no meta.json); make one with mv-collect"
+            )
         if self.head_merge not in ("add", "concat"):
             raise UsageError(f"unknown head merge {self.head_merge!r}; valid merges are add, concat")
         if self.backend not in ("cpu", "gpu"):
