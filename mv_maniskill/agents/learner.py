@@ -52,10 +52,10 @@ class LearnerConfig:
     """Weight of the term regressing random actions' Q-values toward 0 (0 disables it)."""
     conservative_samples: int = 4
     """Uniformly random actions per state for the conservative term."""
-    conservative_policy: bool = True
+    conservative_policy: bool = False
     """Also regress the action the greedy policy (CEM on the online network) picks in each replay state
-    toward 0, as CQL pushes down the policy's actions: uniform samples rarely land near the data, so
-    without it the maximiser still finds over-valued actions just beside the demonstrations."""
+    toward 0, as CQL pushes down the policy's actions (uniform samples rarely land near the data). Off
+    by default: at weight 0.5 on the state diagnosis it drove every Q-value toward 0 (0/20)."""
     augment_pad: int = 4
     """Random-shift augmentation of the images by up to this many pixels per view (0 disables it)."""
     precision: Literal["float32", "bfloat16"] = "float32"
