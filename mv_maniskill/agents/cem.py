@@ -104,7 +104,7 @@ class CEMSampler:
     ) -> tuple[Tensor, Tensor]:
         c = self.config
         n, nb = c.num_samples, ACTION_DIM - CONTINUOUS
-        combos = BIT_COMBOS[nb]
+        combos = BIT_COMBOS
         k = len(combos)
         bits = combos[None, :, None, :].expand(batch, k, n, nb)
         mean = torch.zeros(batch, k, 1, CONTINUOUS)
@@ -135,8 +135,11 @@ class CEMSampler:
         return best_a.to(device), best_s.to(device)
 
 
-BIT_COMBOS = {
-    nb: torch.tensor([[(code >> j) & 1 for j in range(nb)] for code in range(2**nb)], dtype=torch.float32)
-    for nb in (ACTION_DIM - CONTINUOUS,)
-}
-"""Every combination of the binary commands, (2^nb, nb)."""
+BIT_COMBOS = torch.tensor(
+    [
+        [(code >> j) & 1 for j in range(ACTION_DIM - CONTINUOUS)]
+        for code in range(2 ** (ACTION_DIM - CONTINUOUS))
+    ],
+    dtype=torch.float32,
+)
+"""Every combination of the binary commands, (8, 3)."""

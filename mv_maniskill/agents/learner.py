@@ -118,12 +118,8 @@ class Learner:
             "next_obs": obs_to_tensors(batch["next_obs"], d, depth),
             "action": torch.as_tensor(batch["action"], device=d),
             "reward": torch.as_tensor(batch["reward"], device=d),
+            "discount": torch.as_tensor(batch["discount"], device=d),
         }
-        if "discount" in batch:
-            out["discount"] = torch.as_tensor(batch["discount"], device=d)
-        else:  # a one-step batch without precomputed discounts
-            term = torch.as_tensor(batch["terminated"], device=d)
-            out["discount"] = self.config.gamma * (1.0 - term.float())
         if "mc_return" in batch:
             out["mc_return"] = torch.as_tensor(batch["mc_return"], device=d)
         return out
@@ -137,7 +133,8 @@ class Learner:
         return {**obs, **dict(zip(keys, shifted))}
 
     def update(self, batch: dict[str, Any]) -> dict[str, float]:
-        """One gradient step on a replay batch; returns scalar metrics."""
+        """One gradient step on a batch of :meth:`EpisodeReplay.sample` (n-step ``reward`` and its
+        bootstrap ``discount``, optional ``mc_return``); returns scalar metrics."""
         b = self.batch_to_tensors(batch)
         c = self.config
         obs, next_obs = self.augment(b["obs"]), self.augment(b["next_obs"])

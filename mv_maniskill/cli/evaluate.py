@@ -83,7 +83,6 @@ def parse_subsets(names: tuple[str, ...], views: tuple[str, ...]) -> list[tuple[
 
 def load_run(run: Path):
     """(train config, Q-network with the run's latest weights) of a run folder."""
-    from mv_maniskill.agents import build_qnetwork
     from mv_maniskill.cli.train import TrainConfig
 
     path = run / "checkpoint.pt" if run.is_dir() else run
@@ -105,16 +104,7 @@ def load_run(run: Path):
     )
     weights = ckpt["learner"]["q"]
     state_dim = int(weights["encoder.mlp.0.weight"].shape[1]) if "encoder.mlp.0.weight" in weights else None
-    qnet = build_qnetwork(
-        cfg.encoder,
-        len(cfg.views),
-        cfg.resolution,
-        cfg.embed_dim,
-        cfg.channels,
-        cfg.layer_norm,
-        state_dim,
-        cfg.head_merge,
-    )
+    qnet = cfg.build_qnetwork(state_dim)
     try:
         qnet.load_state_dict(ckpt["learner"]["q"])
     except RuntimeError as e:

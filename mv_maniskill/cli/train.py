@@ -179,6 +179,19 @@ class TrainConfig:
             if getattr(self, name) < 1:
                 raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
 
+    def build_qnetwork(self, state_dim: int | None = None):
+        """The Q-network this configuration describes (``state_dim`` for ``state_mlp``), on ``device``."""
+        return build_qnetwork(
+            self.encoder,
+            len(self.views),
+            self.resolution,
+            self.embed_dim,
+            self.channels,
+            self.layer_norm,
+            state_dim,
+            self.head_merge,
+        ).to(self.device)
+
     def to_dict(self) -> dict[str, Any]:
         return json.loads(json.dumps(dataclasses.asdict(self), default=str))
 
@@ -370,16 +383,7 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.run_dir / "config.json", json.dumps(cfg.to_dict(), indent=2))
         state_dim = self.state_dim()
-        self.qnet = build_qnetwork(
-            cfg.encoder,
-            len(cfg.views),
-            cfg.resolution,
-            cfg.embed_dim,
-            cfg.channels,
-            cfg.layer_norm,
-            state_dim,
-            cfg.head_merge,
-        ).to(cfg.device)
+        self.qnet = cfg.build_qnetwork(state_dim)
         self.cem = CEMSampler(cfg.cem)
         self.learner = Learner(self.qnet, cfg.learner, self.cem, seed=cfg.seed)
         self.policy_generator = torch.Generator().manual_seed(cfg.seed + 1)
