@@ -14,7 +14,8 @@ Action: float32 ``(6,)`` = ``[dx, dy, dz, open, close, terminate]``.
 robot base frame), cut where it would leave the workspace box (``mv_maniskill.scene.WORKSPACE_LOW`` /
 ``WORKSPACE_HIGH``); ``open``, ``close`` and ``terminate`` in ``[0, 1]`` are binary commands, on when
 ``> 0.5``. Open and close both on (or both off) leaves the gripper as it is. ``terminate`` ends the
-episode (``terminated=True``) and success is judged then.
+episode (``terminated=True``) and success is judged then; a terminating step does not move (its
+displacement is ignored), the gripper command still applies.
 
 Reward: ``-step_penalty`` every step, plus 1.0 on the last step of the episode (terminate command or
 time limit) if the task is solved then.

@@ -110,14 +110,17 @@ class MVSyntheticEnv(gym.Env):
 
     def step(self, action):
         a = np.asarray(action, np.float32)
-        self.point = np.clip(self.point + np.clip(a[:3], -1, 1) * self.step_size, -1, 1).astype(np.float32)
+        terminated = bool(a[interface.TERMINATE] > 0.5)
+        if not terminated:  # a terminating step does not move, as in the simulated tasks
+            self.point = np.clip(self.point + np.clip(a[:3], -1, 1) * self.step_size, -1, 1).astype(
+                np.float32
+            )
         opn, cls = a[interface.OPEN] > 0.5, a[interface.CLOSE] > 0.5
         if cls and not opn:
             self.gripper = 1.0
         elif opn and not cls:
             self.gripper = 0.0
         self.t += 1
-        terminated = bool(a[interface.TERMINATE] > 0.5)
         truncated = not terminated and self.t >= self.max_episode_steps
         success = (terminated or truncated) and self.solved()
         reward = -self.step_penalty + (1.0 if success else 0.0)
@@ -151,15 +154,16 @@ class MVSyntheticEnv(gym.Env):
 
 
 def scripted_action(env: MVSyntheticEnv, rng: np.random.Generator, noise: float = 0.4) -> np.ndarray:
-    """An imperfect demonstrator: noisy steps toward the target; terminates when it believes it is
-    close (sometimes too early), so demonstrations hold successes and near misses."""
+    """An imperfect demonstrator: noisy steps toward the target; terminates (a step that does not
+    move) when it believes it is there (sometimes too early), so demonstrations hold successes and
+    near misses."""
     a = np.zeros(interface.ACTION_DIM, np.float32)
     delta = (env.target - env.point) / env.step_size
     a[:3] = np.clip(delta + rng.normal(0, noise, 3), -1, 1)
     a[interface.CLOSE] = float(rng.random() < 0.5)
     a[interface.OPEN] = 1.0 - a[interface.CLOSE]
-    remaining = env.target - (env.point + a[:3] * env.step_size)
-    a[interface.TERMINATE] = float(np.all(np.abs(remaining) < env.tolerance * 1.5) or rng.random() < 0.2)
+    there = np.all(np.abs(env.target - env.point) < env.tolerance * 1.5)
+    a[interface.TERMINATE] = float(there or rng.random() < 0.2)
     return a
 
 

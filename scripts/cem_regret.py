@@ -27,8 +27,10 @@ from mv_maniskill.data import EpisodeDir
 SETTINGS = {
     "qtopt coins 64x6x2": CEMConfig(num_samples=64, num_elites=6, iterations=2, binary="sample"),
     "coins 128x6x3": CEMConfig(num_samples=128, num_elites=6, iterations=3, binary="sample"),
-    "enumerate 8x16x4x3 (default)": CEMConfig(),
-    "enumerate 8x32x4x3": CEMConfig(num_samples=32),
+    "enumerate 8x16x4x3": CEMConfig(num_samples=16, binary="enumerate"),
+    "enumerate 8x32x4x3": CEMConfig(num_samples=32, binary="enumerate"),
+    "distinct 2x32x4x3 (default)": CEMConfig(),
+    "distinct 2x64x4x3": CEMConfig(num_samples=64),
 }
 
 

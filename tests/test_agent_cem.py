@@ -15,7 +15,7 @@ def quadratic(actions: torch.Tensor) -> torch.Tensor:
 
 
 def test_cem_finds_quadratic_maximum():
-    cem = CEMSampler(CEMConfig(num_samples=64, num_elites=6, iterations=6))
+    cem = CEMSampler(CEMConfig(num_samples=64, num_elites=6, iterations=6, binary="enumerate"))
     a, s = cem.select(quadratic, 16, torch.Generator().manual_seed(0))
     assert a.shape == (16, 6) and s.shape == (16,)
     assert (a[:, 3:] == BITS).all()
@@ -23,15 +23,24 @@ def test_cem_finds_quadratic_maximum():
     torch.testing.assert_close(s, quadratic(a))
 
 
+MOVE_BITS = torch.tensor([0.0, 1.0, 0.0])
+
+
+def move_quadratic(actions: torch.Tensor) -> torch.Tensor:
+    """Concave: maximum 0 at displacement CENTER with "close" and no terminate."""
+    return -((actions[..., :3] - CENTER) ** 2).sum(-1) - ((actions[..., 3:] - MOVE_BITS) ** 2).sum(-1)
+
+
 def test_cem_defaults_get_close_and_stay_in_bounds():
     cem = CEMSampler()
-    assert (cem.config.num_samples, cem.config.num_elites, cem.config.iterations) == (16, 4, 3)
-    assert cem.config.binary == "enumerate"
-    a, _ = cem.select(quadratic, 64, torch.Generator().manual_seed(1))
-    # 16 samples per bit combination x 3 iterations: close on average, rarely far (measured: mean
-    # error 0.086, largest 0.62 of 192 coordinates)
+    assert (cem.config.num_samples, cem.config.num_elites, cem.config.iterations) == (32, 4, 3)
+    assert cem.config.binary == "distinct"
+    a, _ = cem.select(move_quadratic, 64, torch.Generator().manual_seed(1))
+    assert (a[:, 3:] == MOVE_BITS).all()
+    # 32 samples per searched combination x 3 iterations: close on average, rarely far (measured:
+    # mean error 0.057, 95th percentile 0.15 of 192 coordinates)
     err = (a[:, :3] - CENTER).abs()
-    assert err.mean() < 0.12 and err.quantile(0.95) < 0.3
+    assert err.mean() < 0.1 and err.quantile(0.95) < 0.25
     # QT-Opt's own setting (binaries as coins, 64 samples, 6 elites, 2 iterations)
     qtopt = CEMSampler(CEMConfig(num_samples=64, num_elites=6, iterations=2, binary="sample"))
     a, _ = qtopt.select(quadratic, 64, torch.Generator().manual_seed(1))
@@ -43,7 +52,9 @@ def test_cem_defaults_get_close_and_stay_in_bounds():
     assert (a[:, :3] <= 1).all() and (a[:, :3] >= -1).all() and (a[:, 0] > 0.9).all()
 
 
-@pytest.mark.parametrize("binary,per_call", [("enumerate", 8 * 32), ("sample", 32)])
+@pytest.mark.parametrize(
+    "binary,per_call", [("distinct", [2 * 32 + 2, 64, 64]), ("enumerate", [8 * 32] * 3), ("sample", [32] * 3)]
+)
 def test_cem_one_score_call_per_iteration_batched(binary, per_call):
     calls = []
 
@@ -54,7 +65,18 @@ def test_cem_one_score_call_per_iteration_batched(binary, per_call):
     CEMSampler(CEMConfig(num_samples=32, num_elites=4, iterations=3, binary=binary)).select(
         score, 5, torch.Generator().manual_seed(0)
     )
-    assert calls == [torch.Size([5, per_call, 6])] * 3
+    assert calls == [torch.Size([5, n, 6]) for n in per_call]
+
+
+def test_distinct_cem_covers_every_outcome_of_the_env():
+    # a terminating optimum is found at zero displacement (the env ignores it), an open-and-move
+    # optimum by its own CEM; "keep the gripper" is one of open and close in any state
+    term_best = CEMSampler().select(quadratic, 8, torch.Generator().manual_seed(0))[0]
+    assert (term_best[:, 3:] == BITS).all() and (term_best[:, :3] == 0).all()
+    open_move = lambda a: move_quadratic(a[..., [0, 1, 2, 4, 3, 5]])  # noqa: E731
+    a, _ = CEMSampler().select(open_move, 8, torch.Generator().manual_seed(0))
+    assert (a[:, 3:] == torch.tensor([1.0, 0.0, 0.0])).all()
+    assert (a[:, :3] - CENTER).abs().max() < 0.3
 
 
 def test_cem_seeded():
@@ -73,11 +95,13 @@ def sharp_q(actions: torch.Tensor) -> torch.Tensor:
 
 
 def test_enumerating_maximiser_finds_the_dominant_bits_and_the_sharp_peak():
-    # Binaries as coins miss the dominant combination in some states (4 % of 256 here, measured);
+    # Binaries as coins (16 samples) miss the dominant combination in some states (4 % of 256, measured);
     # enumerating scores every combination every iteration and never does.
     a, s = CEMSampler().select(sharp_q, 256, torch.Generator().manual_seed(0))
     assert (a[:, 3:] == torch.tensor([0.0, 1.0, 0.0])).all()
     assert (a[:, :3] - CENTER).norm(dim=1).median() < 0.2
-    coins, _ = CEMSampler(CEMConfig(binary="sample")).select(sharp_q, 256, torch.Generator().manual_seed(0))
+    coins, _ = CEMSampler(CEMConfig(num_samples=16, binary="sample")).select(
+        sharp_q, 256, torch.Generator().manual_seed(0)
+    )
     assert not (coins[:, 3:] == torch.tensor([0.0, 1.0, 0.0])).all()
     assert sharp_q(coins).mean() < s.mean() - 0.2

@@ -69,6 +69,17 @@ def test_replay_recomputes_rewards_and_serves_nstep_and_mc(tmp_path):
     np.testing.assert_allclose(b["mc_return"], np.array([0.539, 0.71, 0.9])[t], rtol=1e-6)
     np.testing.assert_array_equal(nxt, np.array([2, 3, 3])[t])
     assert set(t.tolist()) == {0, 1, 2}
+    # cut by the time limit: the limit is part of the task (success is judged and paid there), so
+    # by default the last step does not bootstrap (d = 0.81, 0, 0 as if terminated); with
+    # bootstrap_truncation it bootstraps from the final observation (d = 0.81, 0.81, 0.9)
+    for boot, expect_d in ((False, [0.81, 0.0, 0.0]), (True, [0.81, 0.81, 0.9])):
+        replay = EpisodeReplay(
+            4, (3, 4, 4), 10, 0, gamma=0.9, n_step=2, step_penalty=0.1, bootstrap_truncation=boot
+        )
+        replay.add(episode(3, tag=1, success=True, truncated=True))
+        b = replay.sample(300)
+        t = b["obs"]["rgb"][:, 0, 0, 0, 0].astype(int) - 10
+        np.testing.assert_allclose(b["discount"], np.array(expect_d)[t], rtol=1e-6, atol=1e-7)
     # a failed episode earns only penalties: G = -0.1, -0.19, -0.271 (step 2, 1, 0)
     replay = EpisodeReplay(4, (3, 4, 4), 10, seed=0, gamma=0.9, n_step=1, step_penalty=0.1)
     replay.add(episode(3, tag=2, success=False))
@@ -194,3 +205,40 @@ def test_concat_head_scores_every_action_and_bad_merge_is_refused():
     torch.testing.assert_close(full, single)
     with pytest.raises(ValueError, match="valid merges are add, concat"):
         build_qnetwork("state_mlp", 3, 8, state_dim=4, merge="multiply")
+
+
+def test_canonical_actions_give_equivalent_actions_one_value():
+    from mv_maniskill.agents.networks import canonical_actions
+
+    # rows: open+move, close+move, both bits (keep), no bits (keep), close+terminate with a displacement
+    a = torch.tensor(
+        [
+            [0.2, -0.4, 0.6, 1, 0, 0],
+            [0.2, -0.4, 0.6, 0, 1, 0],
+            [0.2, -0.4, 0.6, 1, 1, 0],
+            [0.2, -0.4, 0.6, 0, 0, 0],
+            [0.9, 0.9, 0.9, 0, 1, 1],
+        ]
+    )
+    closed = canonical_actions(a[None].expand(1, -1, -1), torch.ones(1, 1))[0]
+    opened = canonical_actions(a[None], torch.zeros(1, 1))[0]
+    move = [0.2, -0.4, 0.6]
+    # [dx, dy, dz, 1 - closed after, closed after, terminate]
+    torch.testing.assert_close(
+        closed[:4], torch.tensor([move + [1, 0, 0], move + [0, 1, 0], move + [0, 1, 0], move + [0, 1, 0]])
+    )
+    torch.testing.assert_close(opened[2:4], torch.tensor([move + [1, 0, 0]] * 2))
+    torch.testing.assert_close(closed[4], torch.tensor([0.0, 0, 0, 0, 1, 1]))
+    q = build_qnetwork(
+        "state_mlp", 3, 8, embed_dim=16, state_dim=4, merge="concat", action_features="canonical"
+    )
+    st = q.encode({"state": torch.randn(2, 4), "gripper": torch.tensor([[1.0], [0.0]])})
+    s = q.score(st, a[None].expand(2, -1, -1))
+    # keep == close when closed, keep == open when open; the terminate displacement does not count
+    torch.testing.assert_close(s[0, 1:4], s[0, 1].expand(3))
+    torch.testing.assert_close(s[1, [0, 2, 3]], s[1, 0].expand(3))
+    other = a[4].clone()
+    other[:3] = -0.5
+    torch.testing.assert_close(q.score(st, other.expand(2, 1, 6))[:, 0], s[:, 4])
+    with pytest.raises(ValueError, match="valid are canonical, raw"):
+        build_qnetwork("state_mlp", 3, 8, state_dim=4, action_features="onehot")

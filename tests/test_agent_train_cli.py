@@ -71,6 +71,10 @@ def test_train_resume_and_errors(tmp_path, capsys):
     assert main(TINY + ["--views", "shoulder", "top", "--output-dir", str(tmp_path)]) == 2
     assert "unknown camera 'top'" in capsys.readouterr().err
 
+    assert main(TINY + ["--action-features", "onehot", "--output-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "unknown action features 'onehot'" in err and "canonical, raw" in err
+
     assert main(resume + ["--seed", "3"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "does not match" in err and "seed (checkpoint 0, now 3)" in err

@@ -25,10 +25,13 @@ def build_qnetwork(
     layer_norm: bool = False,
     state_dim: int | None = None,
     merge: str = "add",
+    action_features: str = "raw",
 ) -> QNetwork:
     """The Q-network with the encoder registered as ``encoder`` (``state_dim`` for ``state_mlp``)."""
     enc = make_encoder(encoder, num_views, resolution, embed_dim, channels, state_dim=state_dim)
-    return QNetwork(enc, hidden=embed_dim, layer_norm=layer_norm, merge=merge)
+    return QNetwork(
+        enc, hidden=embed_dim, layer_norm=layer_norm, merge=merge, action_features=action_features
+    )
 
 
 __all__ = [

@@ -46,6 +46,12 @@ class LearnerConfig:
     """Transitions per update."""
     n_step: int = 1
     """Steps of real reward before bootstrapping (n-step returns; 1 is QT-Opt's one-step target)."""
+    bootstrap_truncation: bool = False
+    """Bootstrap from the last observation of an episode cut by the time limit. Off: the tasks judge
+    success at the time limit and pay the reward there, so the limit is part of the task and a
+    truncated episode ends as a terminated one does (Pardo et al. 2018, "Time Limits in RL"). With
+    bootstrapping, every failure at the limit took the value of the state as if it could go on: on the
+    synthetic task Q sat at 0.88 for every action and greedy success fell to 0.15-0.25."""
     mc_bound: bool = True
     """Lower-bound every TD target by the stored episode's discounted return-to-go (Q-Transformer)."""
     conservative_weight: float = 0.5

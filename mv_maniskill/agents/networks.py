@@ -131,11 +131,37 @@ class QHead(nn.Module):
 
     def forward(self, state: Tensor, gripper: Tensor, actions: Tensor) -> Tensor:
         """state (B, E), gripper (B, 1), actions (B, N, 6) -> logits (B, N)."""
-        s = (state + self.g(gripper))[:, None, :]
+        s = state + self.g(gripper)
         if self.merge == "add":
-            return self.mlp(s + self.h(actions)).squeeze(-1)
-        x = torch.cat([s.expand(-1, actions.shape[1], -1), actions.to(s.dtype)], -1)
-        return self.mlp(x).squeeze(-1)
+            return self.mlp(s[:, None, :] + self.h(actions)).squeeze(-1)
+        # the first layer of [s, a] is W_s s + W_a a + b: the state's part once per state, not once
+        # per scored action (CEM scores hundreds of actions per state)
+        first = self.mlp[0]
+        e = s.shape[-1]
+        hs = F.linear(s, first.weight[:, :e], first.bias)[:, None, :]
+        ha = F.linear(actions.to(s.dtype), first.weight[:, e:])
+        return self.mlp[1:](hs + ha).squeeze(-1)
+
+
+ACTION_FEATURES = ("canonical", "raw")
+
+
+def canonical_actions(actions: Tensor, gripper: Tensor) -> Tensor:
+    """Actions (B, N, 6) as what they do in the env, for gripper states (B, 1) (1 = closed).
+
+    ``[dx, dy, dz, open, close, terminate]`` becomes ``[dx, dy, dz, 1 - c, c, terminate]`` with ``c``
+    the commanded gripper state after the step (open and close both on, or both off, keep ``c`` as it
+    is) and the displacement zeroed when terminating (the env ignores it then). Actions with the same
+    effect then get the same Q-value, so the maximum over actions cannot pick a copy that the data
+    never tried.
+    """
+    opn, cls, term = (actions[..., i] > 0.5 for i in (3, 4, 5))
+    now = gripper[:, None, 0].expand_as(opn) > 0.5
+    closed = torch.where(cls & ~opn, True, torch.where(opn & ~cls, False, now)).to(actions.dtype)
+    move = actions[..., :3] * (~term)[..., None].to(actions.dtype)
+    return torch.cat(
+        [move, (1 - closed)[..., None], closed[..., None], term[..., None].to(actions.dtype)], -1
+    )
 
 
 class State(NamedTuple):
@@ -168,8 +194,20 @@ class QNetwork(nn.Module):
     tower_precision = "float32"
     """Arithmetic of the encoder (float32 or bfloat16); the heads always run in float32."""
 
-    def __init__(self, encoder: nn.Module, hidden: int = 64, layer_norm: bool = False, merge: str = "add"):
+    def __init__(
+        self,
+        encoder: nn.Module,
+        hidden: int = 64,
+        layer_norm: bool = False,
+        merge: str = "add",
+        action_features: str = "raw",
+    ):
         super().__init__()
+        if action_features not in ACTION_FEATURES:
+            raise ValueError(
+                f"unknown action features {action_features!r}; valid are {', '.join(ACTION_FEATURES)}"
+            )
+        self.action_features = action_features
         self.encoder = encoder
         self.heads = nn.ModuleList(
             QHead(encoder.embed_dim, hidden, layer_norm, merge) for _ in range(encoder.num_heads)
@@ -203,6 +241,8 @@ class QNetwork(nn.Module):
     def score(self, state: State, actions: Tensor) -> Tensor:
         """Logits (B, N) of actions (B, N, 6) in the encoded states."""
         actions = actions.float()
+        if self.action_features == "canonical":
+            actions = canonical_actions(actions, state.gripper)
         if len(self.heads) == 1:
             return self.heads[0](state.embedding[:, 0], state.gripper, actions)
         logits = torch.stack(

@@ -95,6 +95,7 @@ class EpisodeReplay:
         n_step: int = 1,
         step_penalty: float | None = interface.DEFAULT_STEP_PENALTY,
         demo_fraction: float | None = None,
+        bootstrap_truncation: bool = False,
     ):
         if n_step < 1:
             raise ValueError(f"n_step must be at least 1, got {n_step}")
@@ -107,6 +108,7 @@ class EpisodeReplay:
         self.use_depth = use_depth and not self.state_obs
         self.gamma, self.n_step, self.step_penalty = gamma, n_step, step_penalty
         self.demo_fraction = demo_fraction
+        self.bootstrap_truncation = bootstrap_truncation
         self.demos: list[dict[str, np.ndarray]] = []
         self.online: deque[dict[str, np.ndarray]] = deque(maxlen=capacity)
         self.online_added = 0
@@ -153,8 +155,11 @@ class EpisodeReplay:
             out["reward"] = r
         out["reward"] = out["reward"].astype(np.float32)
         out["return_to_go"] = returns_to_go(out["reward"], self.gamma)
+        # the tasks judge success at the time limit and pay for it there, so the limit is part of the
+        # task: a truncated episode ends like a terminated one unless bootstrap_truncation is set
+        ends = out["terminated"] if self.bootstrap_truncation else out["terminated"] | out["truncated"]
         out["nstep_reward"], out["nstep_discount"], out["nstep_next"] = nstep_returns(
-            out["reward"], out["terminated"], self.gamma, self.n_step
+            out["reward"], ends, self.gamma, self.n_step
         )
         return out
 

@@ -3,7 +3,7 @@
 For a transition sampled at step ``t`` of a stored episode the replay gives the n-step reward
 ``R = sum_(k < m) gamma^k r_(t+k)`` (``m = min(n, steps left)``), the observation ``s_(t+m)`` and the
 bootstrap discount ``d = gamma^m`` (0 when the episode ended by the terminate command within those
-``m`` steps; a time-limit truncation bootstraps from its final observation). The target is
+``m`` steps, or by the time limit unless ``LearnerConfig.bootstrap_truncation``). The target is
 
 ``y = clip(R + d * min(Q1'(s_(t+m), a'), Q2'(s_(t+m), a')), 0, 1)``
 

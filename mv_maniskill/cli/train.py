@@ -40,6 +40,7 @@ from mv_maniskill.agents.encoders import (
     encoder_class,
 )
 from mv_maniskill.agents.learner import Learner, LearnerConfig, set_deterministic
+from mv_maniskill.agents.networks import ACTION_FEATURES
 from mv_maniskill.agents.replay import EpisodeReplay
 from mv_maniskill.data import EpisodeDir, atomic_write_bytes, atomic_write_text
 
@@ -84,6 +85,9 @@ class TrainConfig:
     """LayerNorm in the Q-network's dense layers (RLPD)."""
     head_merge: str = "add"
     """How the Q-head joins state and action: add (the paper's f + g + h(a)) or concat ([f + g, a])."""
+    action_features: str = "canonical"
+    """What the Q-head reads of an action: canonical (what it does: the gripper state it leaves, the
+    displacement zeroed on terminate, so equivalent actions share one value) or raw (the six numbers)."""
     step_penalty: float = interface.DEFAULT_STEP_PENALTY
     """Reward paid every step, by the env and in the replay (demonstration rewards are recomputed with it)."""
     demo_fraction: float | None = 0.5
@@ -166,6 +170,10 @@ class TrainConfig:
             )
         if self.head_merge not in ("add", "concat"):
             raise UsageError(f"unknown head merge {self.head_merge!r}; valid merges are add, concat")
+        if self.action_features not in ACTION_FEATURES:
+            raise UsageError(
+                f"unknown action features {self.action_features!r}; valid are {', '.join(ACTION_FEATURES)}"
+            )
         if self.backend not in ("cpu", "gpu"):
             raise UsageError(f"unknown backend {self.backend!r}; valid backends are cpu, gpu")
         for name in (
@@ -190,6 +198,7 @@ class TrainConfig:
             self.layer_norm,
             state_dim,
             self.head_merge,
+            self.action_features,
         ).to(self.device)
 
     def to_dict(self) -> dict[str, Any]:
@@ -404,6 +413,7 @@ class Trainer:
             n_step=cfg.learner.n_step,
             step_penalty=cfg.step_penalty,
             demo_fraction=cfg.demo_fraction,
+            bootstrap_truncation=cfg.learner.bootstrap_truncation,
         )
         self.load_demos()
         if cfg.offline_updates > 0 and len(self.replay) < cfg.learning_starts:
@@ -519,6 +529,9 @@ class Trainer:
         ):
             metrics = self.learner.update(self.replay.sample(cfg.learner.batch_size))
         metrics["time/offline_s"] = time.time() - t0
+        # what the demonstrations alone taught: the curve's first point, at env step 0
+        metrics.update(self.evaluate())
+        metrics["time/total_s"] = self.wall_before + time.time() - self.started
         self.log.log(self.env_steps, self.learner.updates, metrics)
         self.checkpoint()
 
