@@ -124,3 +124,17 @@ def test_synthetic_env_passes_gymnasium_checks_and_is_registered():
     check_env(env.unwrapped)
     obs, _ = env.reset(seed=0)
     assert obs["rgb"].shape == (2, 16, 16, 3) and obs["depth"].dtype == np.uint16
+
+
+def test_exploration_noise_is_in_proportion_to_the_move():
+    from mv_maniskill.agents.collect import explore
+
+    # displacements 0.5, 0 and -1 with noise_std 0.2 and floor 0.1: stds 0.1, 0.02 and 0.2
+    a = np.tile(np.array([[0.5, 0.0, -1.0, 1.0, 0.0, 0.0]], np.float32), (20_000, 1))
+    out = explore(a, ExplorationConfig(epsilon=0.0, noise_std=0.2, noise_floor=0.1), np.random.default_rng(0))
+    np.testing.assert_allclose(out[:, :2].std(0), [0.1, 0.02], rtol=0.03)
+    # the -1 component is clipped at the bound: its noise only goes inward (a half-normal)
+    assert (out[:, 2] >= -1).all() and abs((out[:, 2] + 1).mean() - 0.2 * np.sqrt(2 / np.pi) / 2) < 0.005
+    np.testing.assert_array_equal(out[:, 3:], a[:, 3:])  # no random action at epsilon 0: bits kept
+    rand = explore(a, ExplorationConfig(epsilon=1.0, random_terminate_prob=0.0), np.random.default_rng(0))
+    assert (rand[:, 5] == 0).all() and 0.45 < rand[:, 3].mean() < 0.55

@@ -33,10 +33,18 @@ from mv_maniskill.agents.networks import QNetwork, obs_to_tensors
 class ExplorationConfig:
     """Exploration around the CEM action while collecting."""
 
-    epsilon: float = 0.1
-    """Probability of replacing the CEM action by a random action."""
-    noise_std: float = 0.1
-    """Gaussian noise added to the CEM displacement (then clipped to [-1, 1])."""
+    epsilon: float = 0.03
+    """Probability of replacing the CEM action by a random action. Random actions are the costly part
+    of exploration on pick-and-place (a random "open" drops a carried block): the scripted oracle
+    succeeds in 39 of 40 Stacking I episodes with the default noise alone, 24 with epsilon 0.03 on top,
+    10 with epsilon 0.1 and no noise (``scripts/exploration_cost.py``)."""
+    noise_std: float = 0.2
+    """Gaussian noise on each displacement component, with standard deviation ``noise_std`` times the
+    component's magnitude, floored at ``noise_floor`` (noise in proportion to the move, as the
+    demonstrator's). A fixed std of 0.1 (1 cm per step, also in the last millimetres of a grasp) took
+    the oracle to 0 of 40 successes, and the online episodes of a state_mlp run to 1-3 %."""
+    noise_floor: float = 0.1
+    """Smallest move magnitude (action units) the noise is scaled by."""
     random_terminate_prob: float = 0.02
     """Probability that a random action has its terminate command on (open/close are fair coins). Kept
     small: at 0.1 with epsilon 0.2 half of all 36-step episodes ended by a random terminate."""
@@ -103,9 +111,10 @@ class QPolicy:
 
 
 def explore(actions: np.ndarray, config: ExplorationConfig, rng: np.random.Generator) -> np.ndarray:
-    """Epsilon-random actions and Gaussian displacement noise around ``actions`` (B, 6)."""
+    """Epsilon-random actions and displacement noise in proportion to the move around ``actions`` (B, 6)."""
     a = actions.copy()
-    a[:, :3] = np.clip(a[:, :3] + rng.normal(0, config.noise_std, a[:, :3].shape), -1, 1)
+    scale = np.maximum(np.abs(a[:, :3]), config.noise_floor) * config.noise_std
+    a[:, :3] = np.clip(a[:, :3] + rng.normal(0.0, 1.0, a[:, :3].shape) * scale, -1, 1)
     rand = rng.random(len(a)) < config.epsilon
     if rand.any():
         n = int(rand.sum())
