@@ -13,7 +13,7 @@ import torch
 
 from mv_maniskill.agents.cem import CEMSampler
 from mv_maniskill.agents.collect import QPolicy, evaluate
-from mv_maniskill.cli.train import TrainConfig, Trainer
+from mv_maniskill.agents.trainer import TrainConfig, Trainer
 
 SINGLE_VIEW_CEILING = 1 / 3
 

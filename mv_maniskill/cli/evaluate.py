@@ -83,7 +83,7 @@ def parse_subsets(names: tuple[str, ...], views: tuple[str, ...]) -> list[tuple[
 
 def load_run(run: Path):
     """(train config, Q-network with the run's latest weights) of a run folder."""
-    from mv_maniskill.cli.train import TrainConfig
+    from mv_maniskill.agents.trainer import TrainConfig
 
     path = run / "checkpoint.pt" if run.is_dir() else run
     if not path.exists():
@@ -118,7 +118,7 @@ def load_run(run: Path):
 def run(cfg: EvalConfig) -> list[dict]:
     from mv_maniskill.agents.cem import CEMConfig, CEMSampler
     from mv_maniskill.agents.collect import QPolicy, evaluate
-    from mv_maniskill.cli.train import make_envs
+    from mv_maniskill.agents.trainer import make_envs
     from mv_maniskill.data import atomic_write_bytes, atomic_write_text
 
     if cfg.episodes < 1 or cfg.num_envs < 1:

@@ -1,0 +1,592 @@
+"""Training in the library: the run folder, the configuration and the loop (collect, update,
+evaluate, checkpoint) behind ``mv-train``.
+
+    from mv_maniskill.agents.trainer import TrainConfig, Trainer
+    trainer = Trainer(TrainConfig(task="MVStackLarge-v1", encoder="mv_dropout", demo_dir=Path("demos")))
+    try:
+        last = trainer.run()
+    finally:
+        trainer.close()
+
+A run folder holds ``config.json``, ``checkpoint.pt`` (written atomically), ``metrics.csv`` (long
+format: ``env_step,update,key,value`` with keys grouped ``losses/``, ``q/``, ``eval/``, ``collect/``,
+``time/``), ``learning_curve.png`` and ``episodes/`` (every collected episode, in the
+:mod:`mv_maniskill.data` format; the replay is rebuilt from them on resume). Resuming restores the
+learner, replay, RNGs and counters; episodes in progress at the checkpoint are dropped (the envs are
+reset). Bad settings raise :class:`UsageError` (a ``ValueError``) with a one-line message.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mv_maniskill import interface
+from mv_maniskill.agents import build_qnetwork
+from mv_maniskill.agents.cem import CEMConfig, CEMSampler
+from mv_maniskill.agents.collect import Collector, ExplorationConfig, QPolicy, evaluate
+from mv_maniskill.agents.encoders import (
+    ENCODERS,
+    PRIVILEGED_ENCODERS,
+    SINGLE_VIEW_ENCODERS,
+    encoder_class,
+)
+from mv_maniskill.agents.learner import Learner, LearnerConfig, set_deterministic
+from mv_maniskill.agents.networks import ACTION_FEATURES
+from mv_maniskill.agents.replay import EpisodeReplay
+from mv_maniskill.data import EpisodeDir, atomic_write_bytes, atomic_write_text
+
+SYNTHETIC_TASK = "MVSynthetic-v0"
+RESUMABLE_CHANGES = frozenset(
+    {"resume", "total_env_steps", "output_dir", "run_name", "progress", "torch_threads"}
+)
+"""Config fields that may differ between a checkpoint and the run resuming it."""
+
+
+class UsageError(ValueError):
+    """A user mistake reported as one line on stderr with exit code 2."""
+
+
+@dataclass
+class TrainConfig:
+    """Train a QT-Opt agent (Akinola et al.) from images and the gripper bit."""
+
+    task: str = SYNTHETIC_TASK
+    """Task id: MVSynthetic-v0 (built-in synthetic env) or a task of mv_maniskill.envs."""
+    encoder: str = "mv_dropout"
+    """Encoder name: sv_shoulder, sv_rgbd, mv_towers, mv_siamese, mv_dropout or mv_qagg; state_mlp reads
+    privileged object positions instead of images (a diagnosis of the RL recipe, never a paper result)."""
+    views: tuple[str, ...] | None = None
+    """Camera names the agent sees; default shoulder for sv_* encoders, all cameras otherwise."""
+    resolution: int | None = None
+    """Image height and width; default 16 for MVSynthetic-v0, 64 otherwise."""
+    num_envs: int = 4
+    """Parallel environments for collection."""
+    backend: str = "cpu"
+    """Simulation backend passed to mv_maniskill.envs.make_vec_env: cpu or gpu."""
+    device: str = "cpu"
+    """Torch device of the networks."""
+    torch_threads: int = 1
+    """Torch CPU threads (0: torch's default). One is fastest for these small networks on a shared CPU:
+    on the 2-core test machine the default of 2 threads was 20 to 50 times slower under load."""
+    embed_dim: int = 64
+    """Width of the tower embeddings and of the Q-network's dense layers."""
+    channels: int = 32
+    """Channels of every conv layer of a tower."""
+    layer_norm: bool = True
+    """LayerNorm in the Q-network's dense layers (RLPD)."""
+    head_merge: str = "add"
+    """How the Q-head joins state and action: add (the paper's f + g + h(a)) or concat ([f + g, a])."""
+    action_features: str = "canonical"
+    """What the Q-head reads of an action: canonical (what it does: the gripper state it leaves, the
+    displacement zeroed on terminate, so equivalent actions share one value) or raw (the six numbers)."""
+    step_penalty: float = interface.DEFAULT_STEP_PENALTY
+    """Reward paid every step, by the env and in the replay (demonstration rewards are recomputed with it)."""
+    demo_fraction: float | None = 0.5
+    """Share of every batch drawn from the demonstrations once online episodes exist (RLPD); None: uniform."""
+    total_env_steps: int = 20_000
+    """Environment transitions to collect in total (may be raised on resume)."""
+    updates_per_step: float = 1.0
+    """Gradient updates per collected transition."""
+    learning_starts: int = 256
+    """Transitions in the replay (demonstrations included) before updates start."""
+    offline_updates: int = 0
+    """Gradient updates on the demonstration replay alone before the first online step (QT-Opt's
+    offline phase); online updates then continue at updates_per_step on top of these."""
+    seed: int = 0
+    """Seed of everything (envs, networks, replay sampling, CEM, exploration)."""
+    deterministic: bool = False
+    """Ask torch for deterministic kernels (slower)."""
+    output_dir: Path = Path("runs")
+    """Folder that receives the run folder."""
+    run_name: str | None = None
+    """Run folder name; default {task}__{encoder}__{seed}__{time}."""
+    resume: Path | None = None
+    """Run folder to resume from its last checkpoint (the other flags must match its config)."""
+    demo_dir: Path | None = None
+    """Episode folder (mv_maniskill.data format) seeding the replay; for MVSynthetic-v0 scripted demos are recorded when omitted."""
+    synthetic_demos: int = 300
+    """Scripted demonstrations recorded for MVSynthetic-v0 when no demo_dir is given."""
+    replay_episodes: int = 1_000
+    """Most recent online episodes kept in the replay (demonstrations are kept in addition)."""
+    eval_interval: int = 2_000
+    """Environment transitions between evaluations."""
+    eval_episodes: int = 20
+    """Greedy episodes per evaluation."""
+    checkpoint_interval: int = 2_000
+    """Environment transitions between checkpoints."""
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+    """Optimisation settings."""
+    cem: CEMConfig = field(default_factory=CEMConfig)
+    """CEM action selection settings."""
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    """Exploration while collecting."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def __post_init__(self) -> None:
+        if self.views is None:
+            self.views = ("shoulder",) if self.encoder in SINGLE_VIEW_ENCODERS else interface.CAMERAS
+        self.views = tuple(self.views)
+        if self.resolution is None:
+            self.resolution = 16 if self.task == SYNTHETIC_TASK else 64
+
+    @property
+    def obs_mode(self) -> str:
+        if self.encoder in PRIVILEGED_ENCODERS:
+            return "state"
+        return "rgb+depth" if self.uses_depth else "rgb"
+
+    @property
+    def uses_depth(self) -> bool:
+        return self.encoder in ENCODERS and ENCODERS[self.encoder].uses_depth
+
+    def validate(self) -> None:
+        """Raise ``UsageError`` naming the first bad setting."""
+        try:
+            cls = encoder_class(self.encoder)
+            interface.camera_indices(list(self.views))
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+        if not cls.min_views <= len(self.views) <= cls.max_views:
+            raise UsageError(
+                f"encoder {self.encoder} takes {cls.max_views} view(s), got {len(self.views)}: {', '.join(self.views)}"
+            )
+        if self.encoder in PRIVILEGED_ENCODERS and self.task == SYNTHETIC_TASK:
+            raise UsageError(
+                f"{self.encoder} needs a simulated task with a state observation, not {SYNTHETIC_TASK}"
+            )
+        if self.demo_dir is not None and not (Path(self.demo_dir) / "meta.json").exists():
+            raise UsageError(
+                f"demo_dir: {self.demo_dir} is not an episode folder (no meta.json); make one with mv-collect"
+            )
+        if self.head_merge not in ("add", "concat"):
+            raise UsageError(f"unknown head merge {self.head_merge!r}; valid merges are add, concat")
+        if self.action_features not in ACTION_FEATURES:
+            raise UsageError(
+                f"unknown action features {self.action_features!r}; valid are {', '.join(ACTION_FEATURES)}"
+            )
+        if self.backend not in ("cpu", "gpu"):
+            raise UsageError(f"unknown backend {self.backend!r}; valid backends are cpu, gpu")
+        for name in (
+            "num_envs",
+            "total_env_steps",
+            "eval_interval",
+            "eval_episodes",
+            "checkpoint_interval",
+            "replay_episodes",
+        ):
+            if getattr(self, name) < 1:
+                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
+
+    def build_qnetwork(self, state_dim: int | None = None):
+        """The Q-network this configuration describes (``state_dim`` for ``state_mlp``), on ``device``."""
+        return build_qnetwork(
+            self.encoder,
+            len(self.views),
+            self.resolution,
+            self.embed_dim,
+            self.channels,
+            self.layer_norm,
+            state_dim,
+            self.head_merge,
+            self.action_features,
+        ).to(self.device)
+
+    def to_dict(self) -> dict[str, Any]:
+        return json.loads(json.dumps(dataclasses.asdict(self), default=str))
+
+
+# -- environments ----------------------------------------------------------------------------------
+def make_envs(cfg: TrainConfig, num_envs: int):
+    """The vector env of ``cfg.task`` rendering only the agent's views, at its resolution and obs mode."""
+    if cfg.task == SYNTHETIC_TASK:
+        from mv_maniskill.synthetic import make_synthetic_vec_env
+
+        return make_synthetic_vec_env(
+            num_envs, resolution=cfg.resolution, obs_mode=cfg.obs_mode, cameras=cfg.views
+        )
+    try:
+        from mv_maniskill.envs import make_vec_env
+    except ImportError as e:
+        raise UsageError(f"unknown task {cfg.task!r}: only {SYNTHETIC_TASK} is available ({e})") from None
+    try:
+        return make_vec_env(
+            cfg.task,
+            num_envs,
+            backend=cfg.backend,
+            obs_mode=cfg.obs_mode,
+            resolution=cfg.resolution,
+            cameras=cfg.views,
+            step_penalty=cfg.step_penalty,
+        )
+    except (ValueError, KeyError) as e:
+        raise UsageError(f"cannot make task {cfg.task!r}: {e}") from None
+    except Exception as e:
+        if type(e).__module__.startswith("gymnasium"):
+            raise UsageError(f"cannot make task {cfg.task!r}: {e}") from None
+        raise
+
+
+def max_episode_steps(envs) -> int:
+    """The envs' time limit, for the replay's memory estimate (100 when unknown)."""
+    for get in (lambda: envs.get_attr("max_episode_steps")[0], lambda: envs.spec.max_episode_steps):
+        try:
+            v = get()
+            if isinstance(v, int | np.integer) and v > 0:
+                return int(v)
+        except Exception:
+            pass
+    return 100
+
+
+# -- logging ---------------------------------------------------------------------------------------
+class MetricsLog:
+    """Append-only long-format CSV: ``env_step,update,key,value``."""
+
+    HEADER = ["env_step", "update", "key", "value"]
+
+    def __init__(self, path: Path):
+        self.path = path
+        if not path.exists():
+            atomic_write_text(path, ",".join(self.HEADER) + "\n")
+
+    def truncate_after(self, env_step: int) -> None:
+        """Drop rows logged after ``env_step`` (they belong to a run killed after its last checkpoint)."""
+        rows = [r for r in self.rows() if int(r["env_step"]) <= env_step]
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, self.HEADER, lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+        atomic_write_text(self.path, buf.getvalue())
+
+    def log(self, env_step: int, update: int, metrics: dict[str, float]) -> None:
+        with open(self.path, "a", newline="") as f:
+            w = csv.writer(f, lineterminator="\n")
+            for k, v in metrics.items():
+                w.writerow([env_step, update, k, f"{v:.6g}"])
+
+    def rows(self) -> list[dict[str, str]]:
+        with open(self.path, newline="") as f:
+            return [r for r in csv.DictReader(f) if r.get("value") not in (None, "")]
+
+
+def plot_curve(log: MetricsLog, path: Path, title: str) -> None:
+    """Draw the learning curve to ``path`` (PNG): success against env steps and against wall time,
+    Q-values against the Monte-Carlo returns of the same replay samples (over-estimation shows as a
+    gap), and the greedy episodes' length and share ended by the terminate command."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series: dict[str, list[tuple[float, float]]] = {}
+    wall: dict[float, float] = {}
+    for r in log.rows():
+        x = float(r["update"] if r["key"].startswith(("losses/", "q/")) else r["env_step"])
+        series.setdefault(r["key"], []).append((x, float(r["value"])))
+        if r["key"] == "time/total_s":
+            wall[float(r["env_step"])] = float(r["value"]) / 60
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    (a1, a2), (a3, a4) = axes
+    for key in ("eval/success", "collect/success"):
+        if key in series:
+            xs, ys = zip(*series[key])
+            style = dict(marker="o") if key.startswith("eval") else {}
+            a1.plot(xs, ys, label=key, **style)
+            pts = [(wall[x], y) for x, y in series[key] if x in wall]
+            if pts:
+                a2.plot(*zip(*pts), label=key, **style)
+    a1.set_xlabel("env steps")
+    a2.set_xlabel("wall time (min, all sessions of the run)")
+    for a in (a1, a2):
+        a.set_ylabel("success rate")
+        a.set_ylim(-0.02, 1.02)
+        a.legend(fontsize=8)
+    for key in ("q/mean", "q/target_mean", "q/mc_return_mean", "q/random_action_mean"):
+        if key in series:
+            xs, ys = zip(*series[key])
+            a3.plot(xs, ys, label=key, lw=0.9)
+    a3.set_xlabel("updates")
+    a3.set_ylabel("Q / return on replay batches")
+    a3.legend(fontsize=8)
+    if "eval/length" in series:
+        xs, ys = zip(*series["eval/length"])
+        a4.plot(xs, ys, marker="o", label="eval/length")
+        a4.set_ylabel("greedy episode length (steps)")
+    if "eval/terminated" in series:
+        b = a4.twinx()
+        xs, ys = zip(*series["eval/terminated"])
+        b.plot(xs, ys, marker="s", color="tab:red", label="eval/terminated")
+        b.set_ylim(-0.02, 1.02)
+        b.set_ylabel("share ended by terminate", color="tab:red")
+    a4.set_xlabel("env steps")
+    fig.suptitle(title)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=80)
+    plt.close(fig)
+    atomic_write_bytes(path, lambda f: f.write(buf.getvalue()))
+
+
+# -- checkpoints -----------------------------------------------------------------------------------
+def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    atomic_write_bytes(path, lambda f: torch.save(state, f))
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    if not path.exists():
+        raise UsageError(f"no checkpoint to resume from: {path} does not exist")
+    return torch.load(path, map_location="cpu", weights_only=False)
+
+
+def config_mismatch(saved: dict[str, Any], now: dict[str, Any]) -> list[str]:
+    """Names (dotted for nested settings) of the settings that differ, ignoring :data:`RESUMABLE_CHANGES`."""
+    out = []
+    for k in sorted(set(saved) | set(now)):
+        if k in RESUMABLE_CHANGES:
+            continue
+        a, b = saved.get(k), now.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += [f"{k}.{n}" for n in config_mismatch(a, b)]
+        elif a != b:
+            out.append(f"{k} (checkpoint {a!r}, now {b!r})")
+    return out
+
+
+# -- training --------------------------------------------------------------------------------------
+class Trainer:
+    """The training loop of one run folder: collect, update, evaluate, checkpoint."""
+
+    def __init__(self, cfg: TrainConfig):
+        cfg.validate()
+        self.cfg = cfg
+        if cfg.resume is not None:
+            self.run_dir = Path(cfg.resume)
+            ckpt = load_checkpoint(self.run_dir / "checkpoint.pt")
+            diff = config_mismatch(ckpt["config"], cfg.to_dict())
+            if diff:
+                raise UsageError(f"config does not match the checkpoint in {self.run_dir}: {'; '.join(diff)}")
+        else:
+            name = cfg.run_name or f"{cfg.task}__{cfg.encoder}__{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
+            self.run_dir = Path(cfg.output_dir) / name
+            if (self.run_dir / "checkpoint.pt").exists():
+                raise UsageError(
+                    f"{self.run_dir} already holds a run; resume it with --resume {self.run_dir}"
+                )
+            ckpt = None
+        set_deterministic(cfg.seed, cfg.deterministic)
+        if cfg.torch_threads > 0:
+            torch.set_num_threads(cfg.torch_threads)
+        self.envs = make_envs(cfg, cfg.num_envs)
+        self.eval_envs = make_envs(cfg, min(cfg.num_envs, cfg.eval_episodes))
+        self.view_idx = list(range(len(cfg.views)))  # the envs render only cfg.views, in that order
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.run_dir / "config.json", json.dumps(cfg.to_dict(), indent=2))
+        state_dim = self.state_dim()
+        self.qnet = cfg.build_qnetwork(state_dim)
+        self.cem = CEMSampler(cfg.cem)
+        self.learner = Learner(self.qnet, cfg.learner, self.cem, seed=cfg.seed)
+        self.policy_generator = torch.Generator().manual_seed(cfg.seed + 1)
+        meta = {
+            "task": cfg.task,
+            "cameras": list(cfg.views),
+            "resolution": cfg.resolution,
+            "obs_mode": cfg.obs_mode,
+        }
+        self.episodes = EpisodeDir(self.run_dir / "episodes", meta)
+        self.replay = EpisodeReplay(
+            cfg.replay_episodes,
+            (state_dim,) if state_dim else (len(cfg.views), cfg.resolution, cfg.resolution),
+            max_episode_steps(self.envs),
+            cfg.uses_depth,
+            seed=cfg.seed,
+            gamma=cfg.learner.gamma,
+            n_step=cfg.learner.n_step,
+            step_penalty=cfg.step_penalty,
+            demo_fraction=cfg.demo_fraction,
+            bootstrap_truncation=cfg.learner.bootstrap_truncation,
+        )
+        self.load_demos()
+        if cfg.offline_updates > 0 and len(self.replay) < cfg.learning_starts:
+            raise UsageError(
+                f"offline_updates needs at least learning_starts={cfg.learning_starts} demonstration transitions, "
+                f"the replay holds {len(self.replay)}; pass --demo-dir"
+            )
+        self.log = MetricsLog(self.run_dir / "metrics.csv")
+        self.env_steps = 0
+        self.episodes_written = 0
+        self.wall_before = 0.0
+        self.started: float | None = None
+        self.collect_rng_state = None
+        if ckpt is not None:
+            self.restore(ckpt)
+        else:
+            self.discard_after(0, -1)
+        self.collector = Collector(
+            self.envs,
+            QPolicy(self.qnet, self.cem, self.policy_generator),
+            self.view_idx,
+            cfg.uses_depth,
+            cfg.exploration,
+            seed=cfg.seed + 7919 * (self.episodes_written + 1),
+        )
+        if self.collect_rng_state is not None:
+            self.collector.rng.bit_generator.state = self.collect_rng_state
+        self.base_steps = self.env_steps
+        self.recent_success: list[float] = []
+
+    def state_dim(self) -> int | None:
+        """Size of the flat state observation for ``state_mlp``; None for image encoders."""
+        if self.cfg.encoder not in PRIVILEGED_ENCODERS:
+            return None
+        return int(self.envs.single_observation_space.shape[0])
+
+    def load_demos(self) -> None:
+        cfg = self.cfg
+        if cfg.demo_dir is not None:
+            try:
+                demos = EpisodeDir(cfg.demo_dir)
+                self.replay.add_demos(demos, cfg.views)
+            except (FileNotFoundError, ValueError) as e:
+                raise UsageError(f"demo_dir: {e}") from None
+        elif cfg.task == SYNTHETIC_TASK and cfg.synthetic_demos > 0:
+            from mv_maniskill.synthetic import record_demos
+
+            demos = record_demos(
+                self.run_dir / "demos", cfg.synthetic_demos, cfg.seed, cfg.resolution, cfg.obs_mode
+            )
+            self.replay.add_demos(demos, cfg.views)
+
+    def discard_after(self, episodes_written: int, env_steps: int) -> None:
+        """Remove what a killed run wrote after its last checkpoint (or with no checkpoint at all)."""
+        for folder in (self.run_dir, self.episodes.root, self.run_dir / "demos"):
+            for tmp in folder.glob(".*.tmp"):
+                tmp.unlink()  # left by a writer killed mid-write; the renamed files are whole
+        for i in self.episodes.indices():
+            if i >= episodes_written:
+                self.episodes.path(i).unlink()
+        self.log.truncate_after(env_steps)
+
+    def restore(self, ckpt: dict[str, Any]) -> None:
+        self.env_steps = int(ckpt["env_steps"])
+        self.episodes_written = int(ckpt["episodes_written"])
+        self.wall_before = float(ckpt.get("wall_s", 0.0))
+        self.discard_after(self.episodes_written, self.env_steps)
+        self.replay.restore_online(self.episodes, self.episodes_written, self.cfg.views)
+        self.replay.load_state_dict(ckpt["replay"])
+        self.learner.load_state_dict(ckpt["learner"])
+        self.policy_generator.set_state(ckpt["policy_generator"])
+        self.collect_rng_state = ckpt["collect_rng"]
+
+    def checkpoint(self) -> None:
+        state = {
+            "config": self.cfg.to_dict(),
+            "env_steps": self.env_steps,
+            "episodes_written": self.episodes_written,
+            "wall_s": self.wall_before + (time.time() - self.started if self.started else 0.0),
+            "learner": self.learner.state_dict(),
+            "replay": self.replay.state_dict(),
+            "policy_generator": self.policy_generator.get_state(),
+            "collect_rng": self.collector.rng.bit_generator.state,
+        }
+        save_checkpoint(self.run_dir / "checkpoint.pt", state)
+
+    def evaluate(self) -> dict[str, float]:
+        policy = QPolicy(self.qnet, self.cem, torch.Generator().manual_seed(self.cfg.seed + 2))
+        return evaluate(
+            self.eval_envs,
+            policy,
+            self.view_idx,
+            self.cfg.eval_episodes,
+            self.cfg.uses_depth,
+            seed=10**6 + self.cfg.seed,
+        )
+
+    def close(self) -> None:
+        self.envs.close()
+        self.eval_envs.close()
+
+    def offline_phase(self) -> None:
+        """Updates on the demonstrations alone (resumable: it runs up to ``offline_updates`` in total)."""
+        from tqdm import tqdm
+
+        cfg = self.cfg
+        t0 = time.time()
+        metrics: dict[str, float] = {}
+        for _ in tqdm(
+            range(cfg.offline_updates - self.learner.updates),
+            desc="offline updates",
+            disable=not cfg.progress,
+        ):
+            metrics = self.learner.update(self.replay.sample(cfg.learner.batch_size))
+        metrics["time/offline_s"] = time.time() - t0
+        # what the demonstrations alone taught: the curve's first point, at env step 0
+        metrics.update(self.evaluate())
+        metrics["time/total_s"] = self.wall_before + time.time() - self.started
+        self.log.log(self.env_steps, self.learner.updates, metrics)
+        self.checkpoint()
+
+    def run(self) -> dict[str, float]:
+        """Train until ``total_env_steps``; returns the last evaluation's metrics."""
+        from tqdm import tqdm
+
+        cfg = self.cfg
+        start, t_up = time.time(), 0.0
+        self.started = start
+        next_eval = (self.env_steps // cfg.eval_interval + 1) * cfg.eval_interval
+        next_ckpt = (self.env_steps // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
+        last: dict[str, float] = {}
+        bar = tqdm(
+            total=cfg.total_env_steps, initial=self.env_steps, disable=not cfg.progress, dynamic_ncols=True
+        )
+        if self.learner.updates < cfg.offline_updates:
+            self.offline_phase()
+        while self.env_steps < cfg.total_env_steps:
+            for _, ep in self.collector.step():
+                self.replay.add(ep)
+                self.episodes.write(self.episodes_written, ep)
+                self.episodes_written += 1
+                self.recent_success = (self.recent_success + [float(ep["success"])])[-100:]
+            new = self.base_steps + self.collector.transitions - self.env_steps
+            self.env_steps += new
+            bar.update(new)
+            t0 = time.time()
+            metrics: dict[str, float] = {}
+            while len(
+                self.replay
+            ) >= cfg.learning_starts and self.learner.updates < cfg.offline_updates + int(
+                cfg.updates_per_step * self.env_steps
+            ):
+                metrics = self.learner.update(self.replay.sample(cfg.learner.batch_size))
+            t_up += time.time() - t0
+            if self.env_steps >= next_eval or self.env_steps >= cfg.total_env_steps:
+                next_eval += cfg.eval_interval
+                elapsed = time.time() - start
+                last = self.evaluate()
+                row = dict(metrics)
+                row.update(last)
+                if self.recent_success:
+                    row["collect/success"] = float(np.mean(self.recent_success))
+                row["q/collect_mean"] = float(np.mean(self.collector.last_q))
+                row["time/env_steps_per_s"] = (self.env_steps - self.base_steps) / max(elapsed, 1e-9)
+                row["time/update_s"] = t_up
+                row["time/elapsed_s"] = elapsed
+                row["time/total_s"] = self.wall_before + elapsed
+                self.log.log(self.env_steps, self.learner.updates, row)
+                plot_curve(self.log, self.run_dir / "learning_curve.png", self.run_dir.name)
+                bar.set_postfix(success=f"{last['eval/success']:.2f}", updates=self.learner.updates)
+            if self.env_steps >= next_ckpt or self.env_steps >= cfg.total_env_steps:
+                next_ckpt += cfg.checkpoint_interval
+                self.checkpoint()
+        bar.close()
+        return last
