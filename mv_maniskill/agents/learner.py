@@ -25,7 +25,7 @@ from mv_maniskill.agents.cem import CEMSampler
 from mv_maniskill.agents.losses import q_loss
 from mv_maniskill.agents.networks import QNetwork, State, bf16_supported, obs_to_tensors
 from mv_maniskill.agents.targets import DEFAULT_GAMMA, compute_targets
-from mv_maniskill.interface import ACTION_DIM
+from mv_maniskill.interface import ACTION_DIM, TERMINATE
 
 
 @dataclass
@@ -55,7 +55,8 @@ class LearnerConfig:
     mc_bound: bool = True
     """Lower-bound every TD target by the stored episode's discounted return-to-go (Q-Transformer)."""
     conservative_weight: float = 0.5
-    """Weight of the term regressing random actions' Q-values toward 0 (0 disables it)."""
+    """Weight of the term regressing random actions' Q-values toward 0 (0 disables it). The random
+    actions never terminate (see :meth:`Learner.update`)."""
     conservative_samples: int = 4
     """Uniformly random actions per state for the conservative term."""
     conservative_policy: bool = False
@@ -162,6 +163,11 @@ class Learner:
             rand = torch.rand(n, c.conservative_samples, ACTION_DIM, generator=self.generator).to(self.device)
             rand[..., :3] = rand[..., :3] * 2 - 1
             rand[..., 3:] = (rand[..., 3:] < 0.5).float()
+            # never a terminating action: its target is the step's reward with no bootstrap, so the
+            # maximisation bias this term holds back does not arise there; with canonical features
+            # half of the samples would collapse onto the two terminate actions and hold their value
+            # at 0 in every state (the state diagnosis then never terminated: 0 of 50 episodes)
+            rand[..., TERMINATE] = 0.0
             actions = torch.cat([actions, rand], 1)
             if c.conservative_policy:
                 frozen = State(state.embedding.detach(), state.weight, state.gripper)
