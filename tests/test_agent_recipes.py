@@ -152,13 +152,19 @@ def test_conservative_term_pushes_random_actions_down_and_layer_norm_is_there():
     # the data action is pulled to its target 1, random actions toward 0
     assert last["q/mean"] > 0.85 and last["q/random_action_mean"] < 0.2
     assert last["q/random_action_mean"] < first["q/random_action_mean"]
-    # the random actions never terminate (a terminate target has no bootstrap to over-estimate)
+    # the share of random actions that terminate is conservative_terminate_prob (0.1 by default)
     seen = []
     score = learner.q.score
     learner.q.score = lambda st, a: seen.append(a) or score(st, a)
-    learner.update(batch)
-    scored = [a for a in seen if a.shape[1] == 1 + cfg.conservative_samples]
-    assert scored and (scored[0][:, 1:, 5] == 0).all() and scored[0][:, 1:, 3:5].std() > 0
+    for p in (0.0, 1.0, 0.1):
+        learner.config.conservative_terminate_prob = p
+        seen.clear()
+        for _ in range(20 if p == 0.1 else 1):
+            learner.update(batch)
+        rand = torch.cat([a[:, 1:] for a in seen if a.shape[1] == 1 + cfg.conservative_samples])
+        share = float(rand[..., 5].mean())
+        assert share == p if p != 0.1 else abs(share - 0.1) < 0.03
+        assert rand[..., 3:5].std() > 0
 
 
 def test_bf16_and_float32_learners_agree_on_a_fixed_batch():

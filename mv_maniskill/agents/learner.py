@@ -55,8 +55,14 @@ class LearnerConfig:
     mc_bound: bool = True
     """Lower-bound every TD target by the stored episode's discounted return-to-go (Q-Transformer)."""
     conservative_weight: float = 0.5
-    """Weight of the term regressing random actions' Q-values toward 0 (0 disables it). The random
-    actions never terminate (see :meth:`Learner.update`)."""
+    """Weight of the term regressing random actions' Q-values toward 0 (0 disables it)."""
+    conservative_terminate_prob: float = 0.1
+    """Share of the conservative term's random actions that terminate. With canonical action features
+    every terminating sample is one of two actions, so this share decides how hard "terminate here" is
+    pushed toward 0 in every state. At 0.5 (fair coins) the state diagnosis never terminated (0 of 50
+    greedy episodes; successes only at the time limit); at 0 it terminated after 8 steps on average
+    after the offline phase (0/20, all terminated), because terminating mid-episode is in no
+    demonstration and nothing held its extrapolated value down."""
     conservative_samples: int = 4
     """Uniformly random actions per state for the conservative term."""
     conservative_policy: bool = False
@@ -73,6 +79,10 @@ class LearnerConfig:
     warning, on a CPU without bf16 support."""
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.conservative_terminate_prob <= 1.0:
+            raise ValueError(
+                f"conservative_terminate_prob must be in [0, 1], got {self.conservative_terminate_prob}"
+            )
         if self.n_step < 1 or self.conservative_samples < 1 or self.augment_pad < 0:
             raise ValueError(
                 f"learner needs n_step >= 1, conservative_samples >= 1, augment_pad >= 0: {self}"
@@ -163,11 +173,9 @@ class Learner:
             rand = torch.rand(n, c.conservative_samples, ACTION_DIM, generator=self.generator).to(self.device)
             rand[..., :3] = rand[..., :3] * 2 - 1
             rand[..., 3:] = (rand[..., 3:] < 0.5).float()
-            # never a terminating action: its target is the step's reward with no bootstrap, so the
-            # maximisation bias this term holds back does not arise there; with canonical features
-            # half of the samples would collapse onto the two terminate actions and hold their value
-            # at 0 in every state (the state diagnosis then never terminated: 0 of 50 episodes)
-            rand[..., TERMINATE] = 0.0
+            # terminate only as often as conservative_terminate_prob says (see there)
+            term = torch.rand(n, c.conservative_samples, generator=self.generator)
+            rand[..., TERMINATE] = (term < c.conservative_terminate_prob).float().to(self.device)
             actions = torch.cat([actions, rand], 1)
             if c.conservative_policy:
                 frozen = State(state.embedding.detach(), state.weight, state.gripper)
