@@ -46,8 +46,8 @@ def main() -> None:
         cfg = ExplorationConfig(epsilon=eps, noise_std=std, noise_floor=floor)
         rng = np.random.default_rng(0)
         wins = 0
+        policy = make_policy(args.task, "oracle", 1)
         for i in range(args.episodes):
-            policy = make_policy(args.task, "oracle", 1)
             env.reset(seed=args.seed + i)
             policy.reset()
             info = {}

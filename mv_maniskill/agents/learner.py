@@ -25,7 +25,7 @@ from mv_maniskill.agents.cem import CEMSampler
 from mv_maniskill.agents.losses import q_loss
 from mv_maniskill.agents.networks import QNetwork, State, bf16_supported, obs_to_tensors
 from mv_maniskill.agents.targets import DEFAULT_GAMMA, compute_targets
-from mv_maniskill.interface import ACTION_DIM, TERMINATE
+from mv_maniskill.interface import ACTION_DIM
 
 
 @dataclass
@@ -172,10 +172,9 @@ class Learner:
             n = len(target)
             rand = torch.rand(n, c.conservative_samples, ACTION_DIM, generator=self.generator).to(self.device)
             rand[..., :3] = rand[..., :3] * 2 - 1
-            rand[..., 3:] = (rand[..., 3:] < 0.5).float()
-            # terminate only as often as conservative_terminate_prob says (see there)
-            term = torch.rand(n, c.conservative_samples, generator=self.generator)
-            rand[..., TERMINATE] = (term < c.conservative_terminate_prob).float().to(self.device)
+            # open and close are fair coins; terminate as often as conservative_terminate_prob says
+            on = torch.tensor([0.5, 0.5, c.conservative_terminate_prob], device=self.device)
+            rand[..., 3:] = (rand[..., 3:] < on).float()
             actions = torch.cat([actions, rand], 1)
             if c.conservative_policy:
                 frozen = State(state.embedding.detach(), state.weight, state.gripper)

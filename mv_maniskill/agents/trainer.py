@@ -41,7 +41,7 @@ from mv_maniskill.agents.encoders import (
     encoder_class,
 )
 from mv_maniskill.agents.learner import Learner, LearnerConfig, set_deterministic
-from mv_maniskill.agents.networks import ACTION_FEATURES
+from mv_maniskill.agents.networks import ACTION_FEATURES, MERGES
 from mv_maniskill.agents.replay import EpisodeReplay
 from mv_maniskill.data import EpisodeDir, atomic_write_bytes, atomic_write_text
 
@@ -169,8 +169,8 @@ class TrainConfig:
             raise UsageError(
                 f"demo_dir: {self.demo_dir} is not an episode folder (no meta.json); make one with mv-collect"
             )
-        if self.head_merge not in ("add", "concat"):
-            raise UsageError(f"unknown head merge {self.head_merge!r}; valid merges are add, concat")
+        if self.head_merge not in MERGES:
+            raise UsageError(f"unknown head merge {self.head_merge!r}; valid merges are {', '.join(MERGES)}")
         if self.action_features not in ACTION_FEATURES:
             raise UsageError(
                 f"unknown action features {self.action_features!r}; valid are {', '.join(ACTION_FEATURES)}"
