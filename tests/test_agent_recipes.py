@@ -255,3 +255,45 @@ def test_canonical_actions_give_equivalent_actions_one_value():
     torch.testing.assert_close(q.score(st, other.expand(2, 1, 6))[:, 0], s[:, 4])
     with pytest.raises(ValueError, match="valid are canonical, raw"):
         build_qnetwork("state_mlp", 3, 8, state_dim=4, action_features="onehot")
+
+
+def test_cql_gap_holds_the_maximisers_pick_to_the_data_value():
+    """In every state the data tried two moves: dx = -0.5 earned 0.2, dx = 0 earned 0.6 (both end the
+    episode). The value rises along dx, and a network extrapolates that rise to dx > 0, which no data
+    covers: without a penalty CEM's pick scores above 0.6. CQL's gap term brings the pick's value down
+    toward the data's, and leaves the data's own values in place."""
+    rng = np.random.default_rng(0)
+    state = np.repeat(rng.normal(size=(16, 4)).astype(np.float32), 2, 0)
+    action = np.zeros((32, 6), np.float32)
+    action[:, 4] = 1.0
+    action[0::2, 0] = -0.5
+    batch = {
+        "obs": {"state": state, "gripper": np.zeros((32, 1), np.float32)},
+        "next_obs": {"state": state, "gripper": np.zeros((32, 1), np.float32)},
+        "action": action,
+        "reward": np.where(action[:, 0] < 0, 0.2, 0.6).astype(np.float32),
+        "discount": np.zeros(32, np.float32),
+    }
+    gaps = {}
+    for w in (0.0, 0.1):
+        torch.manual_seed(0)
+        q = build_qnetwork("state_mlp", 3, 8, embed_dim=16, layer_norm=True, state_dim=4)
+        cfg = LearnerConfig(batch_size=32, conservative_weight=0.0, mc_bound=False, cql_weight=w)
+        learner = Learner(q, cfg)
+        for _ in range(300):
+            m = learner.update(batch)
+        assert ("losses/cql_gap" in m) == (w > 0)
+        obs = learner.batch_to_tensors(batch)["obs"]
+        with torch.no_grad():
+            st = learner.q.encode(obs)
+            _, picked = learner.cem.select(
+                lambda a, q=learner.q, st=st: q.score(st, a), 32, torch.Generator().manual_seed(1)
+            )
+            data = torch.sigmoid(learner.q.score(st, torch.as_tensor(action)[:, None])[:, 0])
+        gaps[w] = float(torch.sigmoid(picked).mean() - data[1::2].mean())
+        # the data's own values are learned either way (at weight 1 both fell to 0.40: too strong)
+        assert abs(float(data[0::2].mean()) - 0.2) < 0.05 and abs(float(data[1::2].mean()) - 0.6) < 0.05
+    assert gaps[0.0] > 0.05, gaps  # the maximiser finds untried actions valued above the data's best
+    assert gaps[0.1] < gaps[0.0] / 2, gaps
+    with pytest.raises(ValueError, match="cql_weight"):
+        LearnerConfig(cql_weight=-1.0)

@@ -45,8 +45,19 @@ def test_eval_writes_one_row_per_subset(run_dir, capsys):
     for r in rows:
         assert int(r["episodes"]) == 4 and 0.0 <= float(r["success"]) <= 1.0
         assert 1 <= float(r["mean_length"]) <= 4  # the synthetic task allows at most 4 steps
+        assert (int(r["cem_samples"]), int(r["cem_iterations"])) == (16, 3)  # the run's own CEM
     assert (run_dir / "eval_subsets.png").stat().st_size > 1000
     assert "| shoulder+left+right |" in capsys.readouterr().out
+
+
+def test_eval_cem_can_be_overridden_and_bad_values_are_one_line(run_dir, tmp_path, capsys):
+    args = ["--run", str(run_dir), "--episodes", "2", "--subsets", "left", "--no-progress"]
+    assert main(args + ["--cem-samples", "8", "--cem-iterations", "2", "--out", str(tmp_path)]) == 0
+    (row,) = csv.DictReader((tmp_path / "eval_subsets.csv").open())
+    assert (row["cem_samples"], row["cem_iterations"]) == ("8", "2")
+    assert main(args + ["--cem-samples", "2", "--out", str(tmp_path)]) == 2  # fewer than the 4 elites
+    err = capsys.readouterr().err.strip()
+    assert "num_elites <= num_samples" in err and "\n" not in err
 
 
 def test_eval_errors_are_one_line(run_dir, tmp_path, capsys):

@@ -29,3 +29,21 @@ def test_offline_updates_without_demos_is_a_clear_error(tmp_path, capsys):
     args = TINY + ["--output-dir", str(tmp_path), "--run-name", "r", "--offline-updates", "10"]
     assert main(args + ["--total-env-steps", "50"]) == 2
     assert "offline_updates needs at least learning_starts=32" in capsys.readouterr().err
+
+
+def test_offline_phase_evaluates_every_interval(tmp_path, capsys):
+    record_demos(tmp_path / "demos", 60, seed=1)
+    args = TINY + ["--demo-dir", str(tmp_path / "demos"), "--output-dir", str(tmp_path), "--run-name", "r"]
+    args += ["--offline-updates", "60", "--offline-eval-interval", "20", "--total-env-steps", "2"]
+    assert main(args) == 0
+    rows = [r.split(",") for r in (tmp_path / "r" / "metrics.csv").read_text().splitlines()[1:]]
+    at = sorted({int(r[1]) for r in rows if r[2] == "offline/success"})
+    assert at == [20, 40]  # the phase's end (60) is the curve's first eval/ point, as without the interval
+    assert all(0 <= float(r[3]) <= 1 for r in rows if r[2] == "offline/success")
+    assert any(r[1] == "60" and r[2] == "eval/success" for r in rows)
+    state = torch.load(tmp_path / "r" / "checkpoint.pt", weights_only=False)
+    assert state["learner"]["updates"] == 62  # the phase's 60 and one per online transition
+    # the interval may change on resume; the length of the phase may not
+    assert main(args + ["--offline-eval-interval", "30", "--resume", str(tmp_path / "r")]) == 0
+    assert main(args + ["--offline-updates", "80", "--resume", str(tmp_path / "r")]) == 2
+    assert "offline_updates" in capsys.readouterr().err

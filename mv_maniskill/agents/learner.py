@@ -69,6 +69,12 @@ class LearnerConfig:
     """Also regress the action the greedy policy (CEM on the online network) picks in each replay state
     toward 0, as CQL pushes down the policy's actions (uniform samples rarely land near the data). Off
     by default: at weight 0.5 on the state diagnosis it drove every Q-value toward 0 (0/20)."""
+    cql_weight: float = 0.0
+    """Weight of CQL's gap term (Kumar et al. 2020) in probabilities: ``Q(s, a_pi) - Q(s, a_data)``
+    with ``a_pi`` the action CEM picks on the online network in each replay state. It pushes down what
+    the maximiser would exploit and pushes up the data's own action by the same amount, so it does
+    nothing where CEM's pick has the data's value (unlike ``conservative_policy``, which regresses
+    the pick toward 0 in every state). 0 disables it."""
     augment_pad: int = 4
     """Random-shift augmentation of the images by up to this many pixels per view (0 disables it)."""
     precision: Literal["float32", "bfloat16"] = "float32"
@@ -83,9 +89,9 @@ class LearnerConfig:
             raise ValueError(
                 f"conservative_terminate_prob must be in [0, 1], got {self.conservative_terminate_prob}"
             )
-        if self.n_step < 1 or self.conservative_samples < 1 or self.augment_pad < 0:
+        if self.n_step < 1 or self.conservative_samples < 1 or self.augment_pad < 0 or self.cql_weight < 0:
             raise ValueError(
-                f"learner needs n_step >= 1, conservative_samples >= 1, augment_pad >= 0: {self}"
+                f"learner needs n_step >= 1, conservative_samples >= 1, augment_pad >= 0, cql_weight >= 0: {self}"
             )
 
 
@@ -176,26 +182,31 @@ class Learner:
             on = torch.tensor([0.5, 0.5, c.conservative_terminate_prob], device=self.device)
             rand[..., 3:] = (rand[..., 3:] < on).float()
             actions = torch.cat([actions, rand], 1)
-            if c.conservative_policy:
-                frozen = State(state.embedding.detach(), state.weight, state.gripper)
-                with torch.no_grad():
-                    picked, _ = self.cem.select(
-                        lambda a: self.q.score(frozen, a), n, self.generator, self.device
-                    )
-                actions = torch.cat([actions, picked[:, None]], 1)
+        if c.conservative_policy or c.cql_weight > 0:
+            frozen = State(state.embedding.detach(), state.weight, state.gripper)
+            with torch.no_grad():
+                picked, _ = self.cem.select(
+                    lambda a: self.q.score(frozen, a), len(target), self.generator, self.device
+                )
+            actions = torch.cat([actions, picked[:, None]], 1)
         all_logits = self.q.score(state, actions)
         logits = all_logits[:, 0]
         loss = td_loss = q_loss(logits, target)
         metrics: dict[str, float] = {}
         if c.conservative_weight > 0:
-            cons = q_loss(all_logits[:, 1:], torch.zeros_like(all_logits[:, 1:]))
+            end = all_logits.shape[1] if c.conservative_policy else 1 + c.conservative_samples
+            cons = q_loss(all_logits[:, 1:end], torch.zeros_like(all_logits[:, 1:end]))
             loss = td_loss + c.conservative_weight * cons
             metrics["losses/conservative"] = float(cons.detach())
             metrics["q/random_action_mean"] = float(
                 torch.sigmoid(all_logits[:, 1 : 1 + c.conservative_samples].detach()).mean()
             )
-            if c.conservative_policy:
-                metrics["q/policy_action_mean"] = float(torch.sigmoid(all_logits[:, -1].detach()).mean())
+        if c.conservative_policy or c.cql_weight > 0:
+            metrics["q/policy_action_mean"] = float(torch.sigmoid(all_logits[:, -1].detach()).mean())
+        if c.cql_weight > 0:
+            gap = (torch.sigmoid(all_logits[:, -1]) - torch.sigmoid(logits)).mean()
+            loss = loss + c.cql_weight * gap
+            metrics["losses/cql_gap"] = float(gap.detach())
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(

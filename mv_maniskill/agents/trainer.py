@@ -47,7 +47,15 @@ from mv_maniskill.data import EpisodeDir, atomic_write_bytes, atomic_write_text
 
 SYNTHETIC_TASK = "MVSynthetic-v0"
 RESUMABLE_CHANGES = frozenset(
-    {"resume", "total_env_steps", "output_dir", "run_name", "progress", "torch_threads"}
+    {
+        "resume",
+        "total_env_steps",
+        "output_dir",
+        "run_name",
+        "progress",
+        "torch_threads",
+        "offline_eval_interval",
+    }
 )
 """Config fields that may differ between a checkpoint and the run resuming it."""
 
@@ -102,6 +110,10 @@ class TrainConfig:
     offline_updates: int = 0
     """Gradient updates on the demonstration replay alone before the first online step (QT-Opt's
     offline phase); online updates then continue at updates_per_step on top of these."""
+    offline_eval_interval: int = 0
+    """Updates between greedy evaluations (and checkpoints) during the offline phase, logged as
+    ``offline/success``, ``offline/length`` and ``offline/terminated`` against updates; 0: evaluate
+    and checkpoint only at its end."""
     seed: int = 0
     """Seed of everything (envs, networks, replay sampling, CEM, exploration)."""
     deterministic: bool = False
@@ -292,7 +304,7 @@ def plot_curve(log: MetricsLog, path: Path, title: str) -> None:
     series: dict[str, list[tuple[float, float]]] = {}
     wall: dict[float, float] = {}
     for r in log.rows():
-        x = float(r["update"] if r["key"].startswith(("losses/", "q/")) else r["env_step"])
+        x = float(r["update"] if r["key"].startswith(("losses/", "q/", "offline/")) else r["env_step"])
         series.setdefault(r["key"], []).append((x, float(r["value"])))
         if r["key"] == "time/total_s":
             wall[float(r["env_step"])] = float(r["value"]) / 60
@@ -316,6 +328,9 @@ def plot_curve(log: MetricsLog, path: Path, title: str) -> None:
         if key in series:
             xs, ys = zip(*series[key])
             a3.plot(xs, ys, label=key, lw=0.9)
+    if "offline/success" in series:  # greedy success during the offline phase, against updates
+        xs, ys = zip(*series["offline/success"])
+        a3.plot(xs, ys, "k--", marker=".", label="greedy success (offline phase)")
     a3.set_xlabel("updates")
     a3.set_ylabel("Q / return on replay batches")
     a3.legend(fontsize=8)
@@ -523,12 +538,20 @@ class Trainer:
         cfg = self.cfg
         t0 = time.time()
         metrics: dict[str, float] = {}
+        every = cfg.offline_eval_interval
         for _ in tqdm(
             range(cfg.offline_updates - self.learner.updates),
             desc="offline updates",
             disable=not cfg.progress,
         ):
             metrics = self.learner.update(self.replay.sample(cfg.learner.batch_size))
+            if every and self.learner.updates % every == 0 and self.learner.updates < cfg.offline_updates:
+                ev = self.evaluate()
+                row = {**metrics, **{k.replace("eval/", "offline/"): v for k, v in ev.items()}}
+                row["time/offline_s"] = time.time() - t0
+                self.log.log(self.env_steps, self.learner.updates, row)
+                plot_curve(self.log, self.run_dir / "learning_curve.png", self.run_dir.name)
+                self.checkpoint()
         metrics["time/offline_s"] = time.time() - t0
         # what the demonstrations alone taught: the curve's first point, at env step 0
         metrics.update(self.evaluate())

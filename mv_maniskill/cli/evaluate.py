@@ -43,6 +43,11 @@ class EvalConfig:
     """Seed of the evaluation episodes (the same for every subset, so subsets see the same scenes)."""
     out: Path | None = None
     """Folder for eval_subsets.csv / .png (default: the run folder)."""
+    cem_samples: int | None = None
+    """CEM samples per iteration when acting (default: the run's own setting); more samples maximise
+    the Q-function more closely at a cost in time per step (``scripts/cem_regret.py`` measures both)."""
+    cem_iterations: int | None = None
+    """CEM iterations when acting (default: the run's own setting)."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -126,7 +131,12 @@ def run(cfg: EvalConfig) -> list[dict]:
     tcfg, qnet, raw, env_steps = load_run(cfg.run)
     subsets = parse_subsets(cfg.subsets, tcfg.views)
     tcfg.backend = cfg.backend
-    cem = CEMSampler(CEMConfig(**raw.get("cem", {})))
+    overrides = {
+        k: v
+        for k, v in (("num_samples", cfg.cem_samples), ("iterations", cfg.cem_iterations))
+        if v is not None
+    }
+    cem = CEMSampler(CEMConfig(**{**raw.get("cem", {}), **overrides}))
     envs = make_envs(tcfg, min(cfg.num_envs, cfg.episodes))
     rows = []
     try:
@@ -154,6 +164,8 @@ def run(cfg: EvalConfig) -> list[dict]:
                     mean_return=m["eval/return"],
                     mean_length=m["eval/length"],
                     wall_s=time.perf_counter() - t,
+                    cem_samples=cem.config.num_samples,
+                    cem_iterations=cem.config.iterations,
                 )
             )
     finally:
