@@ -18,7 +18,7 @@ reward     (T,)                     float32
 terminated (T,)                     bool      (true end: terminate command)
 truncated  (T,)                     bool      (time limit)
 success    ()                       bool      (task solved at the end)
-seed       ()                       int64     (reset seed of the episode)
+seed       ()                       int64     (reset seed of the episode; -1 where it began by an autoreset)
 ========== ======================== =========
 """
 

@@ -207,6 +207,15 @@ class Collector:
         self.transitions = 0
         self.last_q = np.zeros(n, np.float32)
 
+    def state_dict(self) -> dict[str, Any]:
+        """The exploration RNG and the acting policy's CEM generator (what a resumed run must restore
+        to act as an uninterrupted one would from the next reset on)."""
+        return {"rng": self.rng.bit_generator.state, "policy_generator": self.policy.generator.get_state()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        self.policy.generator.set_state(state["policy_generator"])
+
     def step(self) -> list[tuple[int, dict[str, np.ndarray]]]:
         """One vector step; returns ``(env index, episode)`` for each episode it finished."""
         actions, self.last_q = self.policy.act(self.obs)

@@ -442,7 +442,7 @@ class Trainer:
         self.episodes_written = 0
         self.wall_before = 0.0
         self.started: float | None = None
-        self.collect_rng_state = None
+        self.collector_state: dict[str, Any] | None = None
         if ckpt is not None:
             self.restore(ckpt)
         else:
@@ -455,8 +455,8 @@ class Trainer:
             cfg.exploration,
             seed=cfg.seed + 7919 * (self.episodes_written + 1),
         )
-        if self.collect_rng_state is not None:
-            self.collector.rng.bit_generator.state = self.collect_rng_state
+        if self.collector_state is not None:
+            self.collector.load_state_dict(self.collector_state)
         self.base_steps = self.env_steps
         self.recent_success: list[float] = []
 
@@ -500,8 +500,10 @@ class Trainer:
         self.replay.restore_online(self.episodes, self.episodes_written, self.cfg.views)
         self.replay.load_state_dict(ckpt["replay"])
         self.learner.load_state_dict(ckpt["learner"])
-        self.policy_generator.set_state(ckpt["policy_generator"])
-        self.collect_rng_state = ckpt["collect_rng"]
+        if "collector" in ckpt:
+            self.collector_state = ckpt["collector"]
+        else:  # checkpoints from before Collector.state_dict
+            self.collector_state = {"rng": ckpt["collect_rng"], "policy_generator": ckpt["policy_generator"]}
 
     def checkpoint(self) -> None:
         state = {
@@ -511,8 +513,7 @@ class Trainer:
             "wall_s": self.wall_before + (time.time() - self.started if self.started else 0.0),
             "learner": self.learner.state_dict(),
             "replay": self.replay.state_dict(),
-            "policy_generator": self.policy_generator.get_state(),
-            "collect_rng": self.collector.rng.bit_generator.state,
+            "collector": self.collector.state_dict(),
         }
         save_checkpoint(self.run_dir / "checkpoint.pt", state)
 

@@ -87,7 +87,8 @@ def parse_subsets(names: tuple[str, ...], views: tuple[str, ...]) -> list[tuple[
 
 
 def load_run(run: Path):
-    """(train config, Q-network with the run's latest weights) of a run folder."""
+    """``(train config, Q-network with the run's latest weights, the checkpoint's raw config dict, its
+    env steps)`` of a run folder."""
     from mv_maniskill.agents.trainer import TrainConfig
 
     path = run / "checkpoint.pt" if run.is_dir() else run
