@@ -40,7 +40,7 @@ def tower_params(qnet) -> dict[str, list[torch.nn.Parameter]]:
     """Parameters of each vision tower, by module name."""
     out = {}
     for name, mod in qnet.encoder.named_modules():
-        if type(mod).__name__ == "ConvTower":
+        if type(mod).__name__ in ("ConvTower", "SpatialSoftmaxTower"):
             out[name] = list(mod.parameters())
     return out
 
@@ -54,11 +54,12 @@ def tower_views(name: str, tower: str, v: int) -> set[int]:
     return {0}
 
 
+@pytest.mark.parametrize("tower", ["strided", "spatial_softmax"])
 @pytest.mark.parametrize("name", IMAGE_ENCODERS)
-def test_shapes_and_gradients_for_every_view_subset(name):
+def test_shapes_and_gradients_for_every_view_subset(name, tower):
     v = 1 if name in SINGLE_VIEW_ENCODERS else 3
     torch.manual_seed(0)
-    qnet = build_qnetwork(name, v, RES, embed_dim=16, channels=8)
+    qnet = build_qnetwork(name, v, RES, embed_dim=16, channels=8, tower=tower)
     qnet.eval()  # evaluation: the given mask is used as is (no sensor dropout)
     obs = obs_batch(4, v, qnet.uses_depth)
     actions = torch.rand(4, 6)
@@ -94,7 +95,26 @@ def test_masked_views_are_ignored_not_zeroed(name):
         )
 
 
+def test_spatial_softmax_keypoints_are_the_hot_pixels_coordinates():
+    from mv_maniskill.agents.networks import SpatialSoftmaxTower
+
+    tower = SpatialSoftmaxTower(3, 64, embed_dim=8, channels=3, scale=1.0)
+    assert tower.conv[-1].stride == (1, 1) and len(tower.conv) == 5  # 64 -> 32 -> 16, then keypoint maps
+    tower.conv = torch.nn.Identity()  # the soft-argmax alone, on a 16x16 map per channel
+    img = torch.zeros(2, 16, 16, 3)
+    img[0, 3, 12, 0] = img[0, 0, 0, 1] = img[0, 15, 15, 2] = img[1, 8, 4, 0] = 50.0
+    kp = tower.keypoints(img)
+    grid = torch.linspace(-1, 1, 16)
+    torch.testing.assert_close(kp[0, 0], torch.stack([grid[12], grid[3]]), atol=1e-4, rtol=0)
+    torch.testing.assert_close(kp[0, 1], torch.tensor([-1.0, -1.0]), atol=1e-4, rtol=0)
+    torch.testing.assert_close(kp[0, 2], torch.tensor([1.0, 1.0]), atol=1e-4, rtol=0)
+    torch.testing.assert_close(kp[1, 0], torch.stack([grid[4], grid[8]]), atol=1e-4, rtol=0)
+    torch.testing.assert_close(kp[1, 1], torch.zeros(2), atol=1e-6, rtol=0)  # a flat map: the centre
+
+
 def test_empty_mask_and_unknown_names_raise():
+    with pytest.raises(ValueError, match="unknown tower 'resnet'; valid towers are strided, spatial_softmax"):
+        build_qnetwork("mv_towers", 3, RES, tower="resnet")
     qnet = build_qnetwork("mv_towers", 3, RES, embed_dim=16, channels=8)
     with pytest.raises(ValueError, match="keeps no view"):
         qnet(obs_batch(2, 3, False), torch.rand(2, 6), torch.zeros(3, dtype=torch.bool))

@@ -129,3 +129,9 @@ def test_kill_and_resume(tmp_path):
     after = ckpt(run)
     assert after["env_steps"] >= target and after["learner"]["updates"] >= before["learner"]["updates"] + 60
     assert after["episodes_written"] == check_folder(run)
+
+
+def test_unknown_tower_is_one_line(tmp_path, capsys):
+    assert main(TINY + ["--output-dir", str(tmp_path), "--tower", "resnet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "unknown tower 'resnet'; valid towers are strided, spatial_softmax" in err and "\n" not in err

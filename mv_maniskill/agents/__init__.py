@@ -26,9 +26,10 @@ def build_qnetwork(
     state_dim: int | None = None,
     merge: str = "add",
     action_features: str = "raw",
+    tower: str = "strided",
 ) -> QNetwork:
     """The Q-network with the encoder registered as ``encoder`` (``state_dim`` for ``state_mlp``)."""
-    enc = make_encoder(encoder, num_views, resolution, embed_dim, channels, state_dim=state_dim)
+    enc = make_encoder(encoder, num_views, resolution, embed_dim, channels, state_dim=state_dim, tower=tower)
     return QNetwork(
         enc, hidden=embed_dim, layer_norm=layer_norm, merge=merge, action_features=action_features
     )

@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from mv_maniskill.agents.networks import DEPTH_SCALE, ConvTower
+from mv_maniskill.agents.networks import DEPTH_SCALE, TOWERS
 
 
 def resolve_view_mask(view_mask: Tensor | None, batch: int, num_views: int, device: torch.device) -> Tensor:
@@ -55,9 +55,19 @@ class Encoder(nn.Module):
     uses_depth = False
     min_views, max_views = 1, 16
 
-    def __init__(self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32):
+    def __init__(
+        self,
+        num_views: int,
+        resolution: int,
+        embed_dim: int = 64,
+        channels: int = 32,
+        tower: str = "strided",
+    ):
         super().__init__()
         name = type(self).__name__
+        if tower not in TOWERS:
+            raise ValueError(f"unknown tower {tower!r}; valid towers are {', '.join(TOWERS)}")
+        self.tower_kind = tower
         if not self.min_views <= num_views <= self.max_views:
             raise ValueError(f"{name} takes {self.min_views} to {self.max_views} views, got {num_views}")
         self.num_views, self.resolution, self.embed_dim, self.channels = (
@@ -71,8 +81,8 @@ class Encoder(nn.Module):
     def num_heads(self) -> int:
         return self.num_views if self.num_heads_per_view else 1
 
-    def tower(self, in_channels: int = 3, scale: float = 1 / 255) -> ConvTower:
-        return ConvTower(in_channels, self.resolution, self.embed_dim, self.channels, scale)
+    def tower(self, in_channels: int = 3, scale: float = 1 / 255) -> nn.Module:
+        return TOWERS[self.tower_kind](in_channels, self.resolution, self.embed_dim, self.channels, scale)
 
     def mask(self, rgb: Tensor, view_mask: Tensor | None) -> Tensor:
         if rgb.dim() != 5 or rgb.shape[1] != self.num_views:
@@ -90,8 +100,10 @@ class SingleViewEncoder(Encoder):
 
     max_views = 1
 
-    def __init__(self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32):
-        super().__init__(num_views, resolution, embed_dim, channels)
+    def __init__(
+        self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32, tower: str = "strided"
+    ):
+        super().__init__(num_views, resolution, embed_dim, channels, tower)
         self.rgb_tower = self.tower()
 
     def forward(
@@ -107,8 +119,10 @@ class RGBDEncoder(Encoder):
     max_views = 1
     uses_depth = True
 
-    def __init__(self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32):
-        super().__init__(num_views, resolution, embed_dim, channels)
+    def __init__(
+        self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32, tower: str = "strided"
+    ):
+        super().__init__(num_views, resolution, embed_dim, channels, tower)
         self.rgb_tower = self.tower()
         self.depth_tower = self.tower(1, DEPTH_SCALE)
         self.fuse = nn.Linear(2 * embed_dim, embed_dim)
@@ -126,8 +140,10 @@ class RGBDEncoder(Encoder):
 class MultiTowerEncoder(Encoder):
     """``mv_towers``: one tower per view (separate weights), embeddings averaged over the kept views."""
 
-    def __init__(self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32):
-        super().__init__(num_views, resolution, embed_dim, channels)
+    def __init__(
+        self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32, tower: str = "strided"
+    ):
+        super().__init__(num_views, resolution, embed_dim, channels, tower)
         self.towers = nn.ModuleList(self.tower() for _ in range(num_views))
 
     def training_mask(self, m: Tensor) -> Tensor:
@@ -156,8 +172,10 @@ class SensorDropoutEncoder(MultiTowerEncoder):
 class SiameseEncoder(Encoder):
     """``mv_siamese``: one tower shared by all views, embeddings averaged over the kept views."""
 
-    def __init__(self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32):
-        super().__init__(num_views, resolution, embed_dim, channels)
+    def __init__(
+        self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32, tower: str = "strided"
+    ):
+        super().__init__(num_views, resolution, embed_dim, channels, tower)
         self.shared_tower = self.tower()
 
     def forward(
@@ -180,8 +198,10 @@ class QAggregateEncoder(Encoder):
 
     num_heads_per_view = True
 
-    def __init__(self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32):
-        super().__init__(num_views, resolution, embed_dim, channels)
+    def __init__(
+        self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32, tower: str = "strided"
+    ):
+        super().__init__(num_views, resolution, embed_dim, channels, tower)
         self.towers = nn.ModuleList(self.tower() for _ in range(num_views))
 
     def forward(
@@ -256,10 +276,12 @@ def make_encoder(
     embed_dim: int = 64,
     channels: int = 32,
     state_dim: int | None = None,
+    tower: str = "strided",
 ) -> Encoder:
     """Build the encoder registered as ``name`` for ``num_views`` views of ``resolution`` pixels
-    (``state_dim``: size of the state observation, for ``state_mlp`` only)."""
+    (``state_dim``: size of the state observation, for ``state_mlp`` only; ``tower``: a name of
+    :data:`mv_maniskill.agents.networks.TOWERS`)."""
     cls = encoder_class(name)
     if name in PRIVILEGED_ENCODERS:
         return cls(num_views, resolution, embed_dim, channels, state_dim=state_dim)
-    return cls(num_views, resolution, embed_dim, channels)
+    return cls(num_views, resolution, embed_dim, channels, tower)

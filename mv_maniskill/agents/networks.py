@@ -92,6 +92,53 @@ class ConvTower(nn.Module):
         return self.fc(self.conv(x).flatten(1))
 
 
+class SpatialSoftmaxTower(nn.Module):
+    """``f_i`` with keypoints: one image (N, H, W, C) -> embedding (N, E) through the expected image
+    coordinates of ``channels`` feature maps (a spatial soft-argmax, Levine et al. 2016).
+
+    3x3 stride-2 convs down to a quarter of the resolution (16x16 at 64x64), one 3x3 stride-1 conv
+    giving ``channels`` keypoint maps, a softmax over each map's pixels with a learned temperature,
+    and the maps' expected (x, y) in [-1, 1] through one dense layer. Positions survive the pooling
+    at sub-cell precision, where :class:`ConvTower` flattens a 4x4 map in which every cell spans
+    16 pixels. About 5.6 MMAC per image at 64x64 with 32 channels.
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        resolution: int,
+        embed_dim: int = 64,
+        channels: int = 32,
+        scale: float = RGB_SCALE,
+    ):
+        super().__init__()
+        self.scale = scale
+        layers: list[nn.Module] = []
+        size, k = resolution, 0
+        while size > max(4, resolution // 4):
+            layers += [nn.Conv2d(in_channels if k == 0 else channels, channels, 3, 2, 1), nn.ReLU()]
+            size, k = math.ceil(size / 2), k + 1
+        layers.append(nn.Conv2d(in_channels if k == 0 else channels, channels, 3, 1, 1))
+        self.conv = nn.Sequential(*layers)
+        self.log_temperature = nn.Parameter(torch.zeros(()))
+        grid = torch.linspace(-1.0, 1.0, size)
+        self.register_buffer("xs", grid[None, :].expand(size, size).reshape(-1), persistent=False)
+        self.register_buffer("ys", grid[:, None].expand(size, size).reshape(-1), persistent=False)
+        self.fc = nn.Linear(2 * channels, embed_dim)
+
+    def keypoints(self, x: Tensor) -> Tensor:
+        """(N, channels, 2): each feature map's expected (x, y), in [-1, 1] across the image."""
+        maps = self.conv(x.permute(0, 3, 1, 2).float() * self.scale).flatten(2).float()
+        attn = torch.softmax(maps / self.log_temperature.exp(), dim=-1)
+        return torch.stack([attn @ self.xs, attn @ self.ys], -1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.fc(self.keypoints(x).flatten(1))
+
+
+TOWERS: dict[str, type[nn.Module]] = {"strided": ConvTower, "spatial_softmax": SpatialSoftmaxTower}
+"""Per-view convolutional towers by name (``--tower``)."""
+
 MERGES = ("add", "concat")
 
 

@@ -41,7 +41,7 @@ from mv_maniskill.agents.encoders import (
     encoder_class,
 )
 from mv_maniskill.agents.learner import Learner, LearnerConfig, set_deterministic
-from mv_maniskill.agents.networks import ACTION_FEATURES, MERGES
+from mv_maniskill.agents.networks import ACTION_FEATURES, MERGES, TOWERS
 from mv_maniskill.agents.replay import EpisodeReplay
 from mv_maniskill.data import EpisodeDir, atomic_write_bytes, atomic_write_text
 
@@ -90,6 +90,9 @@ class TrainConfig:
     """Width of the tower embeddings and of the Q-network's dense layers."""
     channels: int = 32
     """Channels of every conv layer of a tower."""
+    tower: str = "strided"
+    """Per-view conv tower: strided (stride-2 convs to a 4x4 map, flattened) or spatial_softmax
+    (stride-2 convs to a quarter of the resolution, keypoint maps, their expected image coordinates)."""
     layer_norm: bool = True
     """LayerNorm in the Q-network's dense layers (RLPD)."""
     head_merge: str = "add"
@@ -181,6 +184,8 @@ class TrainConfig:
             raise UsageError(
                 f"demo_dir: {self.demo_dir} is not an episode folder (no meta.json); make one with mv-collect"
             )
+        if self.tower not in TOWERS:
+            raise UsageError(f"unknown tower {self.tower!r}; valid towers are {', '.join(TOWERS)}")
         if self.head_merge not in MERGES:
             raise UsageError(f"unknown head merge {self.head_merge!r}; valid merges are {', '.join(MERGES)}")
         if self.action_features not in ACTION_FEATURES:
@@ -212,6 +217,7 @@ class TrainConfig:
             state_dim,
             self.head_merge,
             self.action_features,
+            self.tower,
         ).to(self.device)
 
     def to_dict(self) -> dict[str, Any]:

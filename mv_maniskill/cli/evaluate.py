@@ -108,6 +108,7 @@ def load_run(run: Path):
         layer_norm=c.get("layer_norm", False),  # runs from before LayerNorm existed have none
         head_merge=c.get("head_merge", "add"),
         action_features=c.get("action_features", "raw"),  # runs from before canonical features
+        tower=c.get("tower", "strided"),  # runs from before the tower choice
     )
     weights = ckpt["learner"]["q"]
     state_dim = int(weights["encoder.mlp.0.weight"].shape[1]) if "encoder.mlp.0.weight" in weights else None
