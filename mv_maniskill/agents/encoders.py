@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from mv_maniskill.agents.networks import DEPTH_SCALE, TOWERS
+from mv_maniskill.agents.networks import DEPTH_SCALE, RGB_SCALE, TOWERS
 
 
 def resolve_view_mask(view_mask: Tensor | None, batch: int, num_views: int, device: torch.device) -> Tensor:
@@ -81,7 +81,7 @@ class Encoder(nn.Module):
     def num_heads(self) -> int:
         return self.num_views if self.num_heads_per_view else 1
 
-    def tower(self, in_channels: int = 3, scale: float = 1 / 255) -> nn.Module:
+    def tower(self, in_channels: int = 3, scale: float = RGB_SCALE) -> nn.Module:
         return TOWERS[self.tower_kind](in_channels, self.resolution, self.embed_dim, self.channels, scale)
 
     def mask(self, rgb: Tensor, view_mask: Tensor | None) -> Tensor:

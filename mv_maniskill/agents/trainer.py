@@ -44,6 +44,7 @@ from mv_maniskill.agents.learner import Learner, LearnerConfig, set_deterministi
 from mv_maniskill.agents.networks import ACTION_FEATURES, MERGES, TOWERS
 from mv_maniskill.agents.replay import EpisodeReplay
 from mv_maniskill.data import EpisodeDir, atomic_write_bytes, atomic_write_text
+from mv_maniskill.envs import BACKENDS
 
 SYNTHETIC_TASK = "MVSynthetic-v0"
 RESUMABLE_CHANGES = frozenset(
@@ -192,8 +193,8 @@ class TrainConfig:
             raise UsageError(
                 f"unknown action features {self.action_features!r}; valid are {', '.join(ACTION_FEATURES)}"
             )
-        if self.backend not in ("cpu", "gpu"):
-            raise UsageError(f"unknown backend {self.backend!r}; valid backends are cpu, gpu")
+        if self.backend not in BACKENDS:
+            raise UsageError(f"unknown backend {self.backend!r}; valid backends are {', '.join(BACKENDS)}")
         for name in (
             "num_envs",
             "total_env_steps",
