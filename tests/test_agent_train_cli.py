@@ -58,6 +58,16 @@ def test_train_resume_and_errors(tmp_path, capsys):
     assert second["episodes_written"] == check_folder(run) > first["episodes_written"]
     steps = [int(line.split(",")[0]) for line in (run / "metrics.csv").read_text().splitlines()[1:]]
     assert steps == sorted(steps) and steps[-1] == second["env_steps"]
+    # TensorBoard holds the CSV's scalars, stepped by updates, each step once across the two sessions
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tb = EventAccumulator(str(run / "tensorboard"))
+    tb.Reload()
+    csv_rows = [line.split(",") for line in (run / "metrics.csv").read_text().splitlines()[1:]]
+    want = sorted(int(r[1]) for r in csv_rows if r[2] == "eval/success")
+    got = [e.step for e in tb.Scalars("eval/success")]
+    assert got == want and len(set(got)) == len(got) and got[-1] == second["learner"]["updates"]
+    assert [e.value for e in tb.Scalars("progress/env_steps")][-1] == second["env_steps"]
     capsys.readouterr()
 
     assert main(TINY + ["--encoder", "mv_magic", "--output-dir", str(tmp_path)]) == 2

@@ -23,6 +23,7 @@ import dataclasses
 import io
 import json
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -148,6 +149,8 @@ class TrainConfig:
     """Exploration while collecting."""
     progress: bool = True
     """Show a progress bar."""
+    tensorboard: bool = True
+    """Also write the metrics as TensorBoard event files to RUN/tensorboard (``tensorboard --logdir runs``)."""
 
     def __post_init__(self) -> None:
         if self.views is None:
@@ -270,29 +273,61 @@ def max_episode_steps(envs) -> int:
 
 # -- logging ---------------------------------------------------------------------------------------
 class MetricsLog:
-    """Append-only long-format CSV: ``env_step,update,key,value``."""
+    """Append-only long-format CSV: ``env_step,update,key,value``; with ``tensorboard_dir``, the same
+    scalars as TensorBoard event files too (step = updates, the one counter that always grows; env
+    steps are the scalar ``progress/env_steps``)."""
 
     HEADER = ["env_step", "update", "key", "value"]
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, tensorboard_dir: Path | None = None):
         self.path = path
         if not path.exists():
             atomic_write_text(path, ",".join(self.HEADER) + "\n")
+        self.tensorboard_dir = tensorboard_dir
+        self.writer = None
 
-    def truncate_after(self, env_step: int) -> None:
-        """Drop rows logged after ``env_step`` (they belong to a run killed after its last checkpoint)."""
-        rows = [r for r in self.rows() if int(r["env_step"]) <= env_step]
+    def truncate_after(self, env_step: int, update: int | None = None) -> None:
+        """Drop rows logged after ``env_step`` (or after ``update`` updates): they belong to a run
+        killed after its last checkpoint. TensorBoard's events past ``update`` are purged as well."""
+        rows = [
+            r
+            for r in self.rows()
+            if int(r["env_step"]) <= env_step and (update is None or int(r["update"]) <= update)
+        ]
         buf = io.StringIO()
         w = csv.DictWriter(buf, self.HEADER, lineterminator="\n")
         w.writeheader()
         w.writerows(rows)
         atomic_write_text(self.path, buf.getvalue())
+        self._open_tensorboard(purge_step=None if update is None else update + 1)
+
+    def _open_tensorboard(self, purge_step: int | None) -> None:
+        if self.tensorboard_dir is None:
+            return
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:  # tensorboard is a dependency; a broken install only loses the event files
+            warnings.warn("tensorboard is not installed; metrics go to metrics.csv only", stacklevel=2)
+            self.tensorboard_dir = None
+            return
+        self.close()
+        self.writer = SummaryWriter(str(self.tensorboard_dir), purge_step=purge_step)
 
     def log(self, env_step: int, update: int, metrics: dict[str, float]) -> None:
         with open(self.path, "a", newline="") as f:
             w = csv.writer(f, lineterminator="\n")
             for k, v in metrics.items():
                 w.writerow([env_step, update, k, f"{v:.6g}"])
+        if self.writer is not None:
+            self.writer.add_scalar("progress/env_steps", env_step, update)
+            for k, v in metrics.items():
+                self.writer.add_scalar(k, v, update)
+            self.writer.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
 
     def rows(self) -> list[dict[str, str]]:
         with open(self.path, newline="") as f:
@@ -444,7 +479,9 @@ class Trainer:
                 f"offline_updates needs at least learning_starts={cfg.learning_starts} demonstration transitions, "
                 f"the replay holds {len(self.replay)}; pass --demo-dir"
             )
-        self.log = MetricsLog(self.run_dir / "metrics.csv")
+        self.log = MetricsLog(
+            self.run_dir / "metrics.csv", self.run_dir / "tensorboard" if cfg.tensorboard else None
+        )
         self.env_steps = 0
         self.episodes_written = 0
         self.wall_before = 0.0
@@ -453,7 +490,7 @@ class Trainer:
         if ckpt is not None:
             self.restore(ckpt)
         else:
-            self.discard_after(0, -1)
+            self.discard_after(0, -1, -1)
         self.collector = Collector(
             self.envs,
             QPolicy(self.qnet, self.cem, self.policy_generator),
@@ -489,7 +526,7 @@ class Trainer:
             )
             self.replay.add_demos(demos, cfg.views)
 
-    def discard_after(self, episodes_written: int, env_steps: int) -> None:
+    def discard_after(self, episodes_written: int, env_steps: int, updates: int | None = None) -> None:
         """Remove what a killed run wrote after its last checkpoint (or with no checkpoint at all)."""
         for folder in (self.run_dir, self.episodes.root, self.run_dir / "demos"):
             for tmp in folder.glob(".*.tmp"):
@@ -497,13 +534,13 @@ class Trainer:
         for i in self.episodes.indices():
             if i >= episodes_written:
                 self.episodes.path(i).unlink()
-        self.log.truncate_after(env_steps)
+        self.log.truncate_after(env_steps, updates)
 
     def restore(self, ckpt: dict[str, Any]) -> None:
         self.env_steps = int(ckpt["env_steps"])
         self.episodes_written = int(ckpt["episodes_written"])
         self.wall_before = float(ckpt.get("wall_s", 0.0))
-        self.discard_after(self.episodes_written, self.env_steps)
+        self.discard_after(self.episodes_written, self.env_steps, int(ckpt["learner"]["updates"]))
         self.replay.restore_online(self.episodes, self.episodes_written, self.cfg.views)
         self.replay.load_state_dict(ckpt["replay"])
         self.learner.load_state_dict(ckpt["learner"])
@@ -536,6 +573,7 @@ class Trainer:
         )
 
     def close(self) -> None:
+        self.log.close()
         self.envs.close()
         self.eval_envs.close()
 
