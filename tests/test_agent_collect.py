@@ -57,6 +57,28 @@ def test_episodes_are_whole_in_both_autoreset_modes(mode):
             assert bool(ep["success"])
 
 
+@pytest.mark.parametrize("mode", [gym.vector.AutoresetMode.NEXT_STEP, gym.vector.AutoresetMode.SAME_STEP])
+def test_restart_drops_unfinished_episodes_and_starts_whole_ones(mode):
+    # env 0's episodes last 3 steps, env 1's 4. After 5 vector steps, with SAME_STEP autoreset env 0
+    # holds 2 transitions of its second episode and env 1 holds 1; with NEXT_STEP the step after an
+    # episode's end only resets, so env 0 holds 1 and env 1 none
+    envs = gym.vector.SyncVectorEnv([lambda n=n: CountingEnv(3 + n) for n in range(2)], autoreset_mode=mode)
+    qnet = build_qnetwork("mv_towers", 3, 4, embed_dim=8, channels=4)
+    col = Collector(envs, QPolicy(qnet, CEMSampler(), torch.Generator().manual_seed(0)), [0, 1, 2])
+    for _ in range(5):
+        col.step()
+    same = mode == gym.vector.AutoresetMode.SAME_STEP
+    assert col.restart(seed=1) == (2 if same else 1) + (1 if same else 0)
+    got = {0: [], 1: []}
+    for _ in range(8):
+        for i, ep in col.step():
+            got[i].append(ep)
+    for i, eps in got.items():  # every episode after the restart starts at frame 0 and is whole
+        assert eps and all(len(ep["action"]) == 3 + i for ep in eps)
+        for ep in eps:
+            np.testing.assert_array_equal(ep["rgb"][:, 0, 0, 0, 0], np.arange(3 + i + 1))
+
+
 def test_synthetic_env_collection_and_eval():
     envs = make_synthetic_vec_env(3)
     qnet = build_qnetwork("mv_qagg", 3, 16, embed_dim=8, channels=4)

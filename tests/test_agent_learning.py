@@ -42,7 +42,7 @@ def train(tmp_path, encoder: str, steps: int, seed: int = 0) -> Trainer:
 
 def success(trainer: Trainer, episodes: int = 100, view_mask=None) -> float:
     policy = QPolicy(trainer.qnet, CEMSampler(trainer.cfg.cem), torch.Generator().manual_seed(0), view_mask)
-    out = evaluate(trainer.eval_envs, policy, trainer.view_idx, episodes, trainer.cfg.uses_depth, seed=12345)
+    out = evaluate(trainer.envs, policy, trainer.view_idx, episodes, trainer.cfg.uses_depth, seed=12345)
     return out["eval/success"]
 
 

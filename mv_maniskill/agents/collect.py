@@ -207,6 +207,16 @@ class Collector:
         self.transitions = 0
         self.last_q = np.zeros(n, np.float32)
 
+    def restart(self, seed: int) -> int:
+        """Reset every env with ``seed`` (after something else, an evaluation, stepped them) and start
+        fresh episodes; returns how many transitions of the unfinished episodes were dropped."""
+        dropped = sum(len(b.actions) for b in self.buffers)
+        obs, _ = self.envs.reset(seed=seed)
+        self.obs = select_views(obs, self.view_idx, self.use_depth)
+        self.buffers = [_EpisodeBuffer(_index(self.obs, i)) for i in range(self.envs.num_envs)]
+        self.pending_reset[:] = False
+        return dropped
+
     def state_dict(self) -> dict[str, Any]:
         """The exploration RNG and the acting policy's CEM generator (what a resumed run must restore
         to act as an uninterrupted one would from the next reset on)."""

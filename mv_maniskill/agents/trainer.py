@@ -445,7 +445,7 @@ class Trainer:
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
         self.envs = make_envs(cfg, cfg.num_envs)
-        self.eval_envs = make_envs(cfg, min(cfg.num_envs, cfg.eval_episodes))
+        self.collector: Collector | None = None
         self.view_idx = list(range(len(cfg.views)))  # the envs render only cfg.views, in that order
         self.run_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.run_dir / "config.json", json.dumps(cfg.to_dict(), indent=2))
@@ -562,20 +562,30 @@ class Trainer:
         save_checkpoint(self.run_dir / "checkpoint.pt", state)
 
     def evaluate(self) -> dict[str, float]:
+        """Greedy episodes on the collection envs, with no second set of workers held for the run
+        (an image env worker holds about 0.55 GB; starting two took 30 s on the 2-core machine under
+        load, every evaluation). The collection episodes in flight are dropped, and the collector
+        starts fresh ones (``collect/dropped_transitions``; env steps count them)."""
         policy = QPolicy(self.qnet, self.cem, torch.Generator().manual_seed(self.cfg.seed + 2))
-        return evaluate(
-            self.eval_envs,
+        t = time.time()
+        out = evaluate(
+            self.envs,
             policy,
             self.view_idx,
             self.cfg.eval_episodes,
             self.cfg.uses_depth,
             seed=10**6 + self.cfg.seed,
         )
+        if self.collector is not None:
+            out["collect/dropped_transitions"] = float(
+                self.collector.restart(self.cfg.seed + 7919 * (self.episodes_written + 1))
+            )
+        out["time/eval_s"] = time.time() - t
+        return out
 
     def close(self) -> None:
         self.log.close()
         self.envs.close()
-        self.eval_envs.close()
 
     def offline_phase(self) -> None:
         """Updates on the demonstrations alone (resumable: it runs up to ``offline_updates`` in total)."""
