@@ -16,15 +16,9 @@ from typing import Any
 
 import gymnasium as gym
 
-from .tasks import TASKS
+from .tasks import check_task
 
 BACKENDS = ("cpu", "gpu")
-
-
-def check_task(task: str) -> str:
-    if task not in TASKS:
-        raise ValueError(f"unknown task {task!r}; valid tasks are {', '.join(TASKS)}")
-    return task
 
 
 def _cuda_available() -> bool:

@@ -290,10 +290,9 @@ def make_policy(
 ) -> PickPlaceOracle:
     """The scripted policy ``kind`` for ``task`` (oracle settings from :data:`TASK_ORACLE_CONFIGS`
     unless ``oracle`` is given; ``noise`` and ``seed`` are for ``kind="demo"``)."""
-    from .tasks import TASKS
+    from .tasks import check_task
 
-    if task not in TASKS:
-        raise ValueError(f"unknown task {task!r}; tasks are {', '.join(TASKS)}")
+    check_task(task)
     cfg = replace(oracle or TASK_ORACLE_CONFIGS.get(task, OracleConfig()))
     if kind == "oracle":
         return PickPlaceOracle(num_envs, cfg)

@@ -295,3 +295,26 @@ def test_subset_of_cameras():
     obs, _ = env.reset(seed=0)
     assert obs["rgb"].shape == (2, 64, 64, 3)
     env.close()
+
+
+def test_a_task_registers_once_with_maniskill_and_the_package_list():
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    from mv_maniskill.envs import check_task
+    from mv_maniskill.tasks import TASKS, MVStackLargeEnv, register_task
+
+    assert TASKS == ["MVStackLarge-v1", "MVStackSmall-v1", "MVInsertion-v1"]
+    assert all(t in REGISTERED_ENVS and t in gym.registry for t in TASKS)
+    try:
+
+        @register_task("MVRegistryProbe-v0", max_episode_steps=7)
+        class Probe(MVStackLargeEnv):
+            pass
+
+        assert TASKS[-1] == "MVRegistryProbe-v0" and check_task("MVRegistryProbe-v0")
+        assert REGISTERED_ENVS["MVRegistryProbe-v0"].max_episode_steps == 7
+        assert "MVRegistryProbe-v0" in gym.registry
+    finally:
+        TASKS.remove("MVRegistryProbe-v0")
+        REGISTERED_ENVS.pop("MVRegistryProbe-v0", None)
+        gym.registry.pop("MVRegistryProbe-v0", None)

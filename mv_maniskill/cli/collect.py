@@ -60,10 +60,9 @@ class CollectConfig:
 
 def validate(cfg: CollectConfig) -> None:
     """Raise ``ValueError`` with a one-line message for settings that cannot work."""
-    from mv_maniskill import TASKS
+    from mv_maniskill.tasks import check_task
 
-    if cfg.task not in TASKS:
-        raise ValueError(f"unknown task {cfg.task!r}; tasks are {', '.join(TASKS)}")
+    check_task(cfg.task)
     if cfg.episodes < 0:
         raise ValueError(f"--episodes must be >= 0, got {cfg.episodes}")
     if cfg.seed < 0:

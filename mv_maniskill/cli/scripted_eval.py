@@ -24,8 +24,8 @@ from mv_maniskill.scripted import DemoConfig
 class ScriptedEvalConfig:
     """Measure scripted policies' success rates."""
 
-    tasks: tuple[str, ...] = ("MVStackLarge-v1", "MVStackSmall-v1", "MVInsertion-v1")
-    """Task ids to evaluate."""
+    tasks: tuple[str, ...] = ()
+    """Task ids to evaluate (default: every registered task, mv_maniskill.TASKS)."""
     policies: tuple[Literal["oracle", "demo"], ...] = ("oracle", "demo")
     """Scripted policies to evaluate."""
     episodes: int = 100
@@ -93,16 +93,16 @@ def format_table(rows: list[dict]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mv_maniskill import TASKS
+    from mv_maniskill.tasks import TASKS, check_task
 
     from .common import run_cli
 
     cfg = tyro.cli(ScriptedEvalConfig, args=argv, description=__doc__.split("\n\n")[0])
 
     def go() -> None:
-        bad = [t for t in cfg.tasks if t not in TASKS]
-        if bad:
-            raise ValueError(f"unknown task {bad[0]!r}; tasks are {', '.join(TASKS)}")
+        for t in cfg.tasks:
+            check_task(t)
+        cfg.tasks = cfg.tasks or tuple(TASKS)
         cfg.noise.check()
         if cfg.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {cfg.episodes}")

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import sapien
 import torch
-from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.actor import Actor
 from mani_skill.utils.structs.pose import Pose
 
 from .. import scene as sc
 from ..scene import freest_block, place_with_retries
 from .base import MVBinEnv
+from .registry import register_task
 
 HALF = 0.025
 """Half edge of the blocks (5 cm edge)."""
@@ -77,7 +77,7 @@ def build_fixture(scene, name: str = "fixture") -> Actor:
     return b.build(name=name)
 
 
-@register_env("MVInsertion-v1", max_episode_steps=60)
+@register_task("MVInsertion-v1", max_episode_steps=60)
 class MVInsertionEnv(MVBinEnv):
     """**Task:** Insertion. Pick a block from the right bin and insert it into the middle (green) slot of
     the fixture in the left bin.

@@ -3,16 +3,16 @@
 from __future__ import annotations
 
 import torch
-from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.pose import Pose
 
 from ..scene import place_in_bin
 from .base import MVBinEnv
+from .registry import register_task
 
 HALF = 0.025
 
 
-@register_env("MVStackLarge-v1", max_episode_steps=50)
+@register_task("MVStackLarge-v1", max_episode_steps=50)
 class MVStackLargeEnv(MVBinEnv):
     """**Task:** Stacking I. Pick the block from the right bin and stack it on the block in the left bin.
 

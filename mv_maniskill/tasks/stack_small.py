@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import torch
-from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.pose import Pose
 
 from ..scene import freest_block, place_in_bin, place_with_retries
 from .base import MVBinEnv
+from .registry import register_task
 
 HALF = 0.019
 """Half edge of the small blocks (3.8 cm edge)."""
@@ -17,7 +17,7 @@ PLACEMENT_MARGIN = 0.005
 layouts (1 cm fails about once in 800), and every failure is retried."""
 
 
-@register_env("MVStackSmall-v1", max_episode_steps=60)
+@register_task("MVStackSmall-v1", max_episode_steps=60)
 class MVStackSmallEnv(MVBinEnv):
     """**Task:** Stacking II. Pick one of the six small blocks in the right bin and stack it on the small
     block in the left bin. The blocks are smaller than in Stacking I, which lowers the margin for error.
