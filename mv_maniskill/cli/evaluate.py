@@ -130,8 +130,15 @@ def run(cfg: EvalConfig) -> list[dict]:
 
     if cfg.episodes < 1 or cfg.num_envs < 1:
         raise ValueError(f"episodes and num_envs must be at least 1, got {cfg.episodes} and {cfg.num_envs}")
+    from mv_maniskill.agents.encoders import PRIVILEGED_ENCODERS
+
     tcfg, qnet, raw, env_steps = load_run(cfg.run)
-    subsets = parse_subsets(cfg.subsets, tcfg.views)
+    if tcfg.encoder in PRIVILEGED_ENCODERS and not cfg.subsets:
+        # a privileged-state agent sees no camera, so every subset would be the same evaluation
+        print(f"{tcfg.encoder} reads privileged state, not images: one evaluation, no view subsets")
+        subsets = [tuple(tcfg.views)]
+    else:
+        subsets = parse_subsets(cfg.subsets, tcfg.views)
     tcfg.backend = cfg.backend
     overrides = {
         k: v
@@ -156,7 +163,7 @@ def run(cfg: EvalConfig) -> list[dict]:
             lo, hi = wilson_interval(round(p * n), n)
             rows.append(
                 dict(
-                    views="+".join(sub),
+                    views="state" if tcfg.encoder in PRIVILEGED_ENCODERS else "+".join(sub),
                     num_views=len(sub),
                     episodes=n,
                     success=p,
