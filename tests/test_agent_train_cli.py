@@ -145,3 +145,19 @@ def test_unknown_tower_is_one_line(tmp_path, capsys):
     assert main(TINY + ["--output-dir", str(tmp_path), "--tower", "resnet"]) == 2
     err = capsys.readouterr().err.strip()
     assert "unknown tower 'resnet'; valid towers are strided, spatial_softmax" in err and "\n" not in err
+
+
+def test_settings_added_after_a_run_match_at_their_defaults():
+    from mv_maniskill.agents.trainer import TrainConfig, config_mismatch
+
+    now = TrainConfig(task="MVSynthetic-v0").to_dict()
+    defaults = TrainConfig(task="MVSynthetic-v0").to_dict()
+    saved = {k: v for k, v in now.items() if k != "tower"}
+    saved["learner"] = {k: v for k, v in now["learner"].items() if k != "cql_weight"}
+    assert config_mismatch(saved, now, defaults) == []  # written before tower and cql_weight existed
+    changed = {**now, "tower": "spatial_softmax", "learner": {**now["learner"], "cql_weight": 1.0}}
+    assert config_mismatch(saved, changed, defaults) == [
+        "learner.cql_weight (checkpoint None, now 1.0)",
+        "tower (checkpoint None, now 'spatial_softmax')",
+    ]
+    assert config_mismatch(saved, now) != []  # without defaults every missing setting differs

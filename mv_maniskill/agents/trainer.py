@@ -406,15 +406,23 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     return torch.load(path, map_location="cpu", weights_only=False)
 
 
-def config_mismatch(saved: dict[str, Any], now: dict[str, Any]) -> list[str]:
-    """Names (dotted for nested settings) of the settings that differ, ignoring :data:`RESUMABLE_CHANGES`."""
+def config_mismatch(
+    saved: dict[str, Any], now: dict[str, Any], defaults: dict[str, Any] | None = None
+) -> list[str]:
+    """Names (dotted for nested settings) of the settings that differ, ignoring :data:`RESUMABLE_CHANGES`.
+
+    A setting the checkpoint lacks (added after the run was made) matches when it is at its default
+    in ``defaults`` (the behaviour the run had before the setting existed)."""
     out = []
     for k in sorted(set(saved) | set(now)):
         if k in RESUMABLE_CHANGES:
             continue
         a, b = saved.get(k), now.get(k)
+        d = (defaults or {}).get(k)
+        if k not in saved and defaults is not None and k in defaults and b == d:
+            continue
         if isinstance(a, dict) and isinstance(b, dict):
-            out += [f"{k}.{n}" for n in config_mismatch(a, b)]
+            out += [f"{k}.{n}" for n in config_mismatch(a, b, d if isinstance(d, dict) else None)]
         elif a != b:
             out.append(f"{k} (checkpoint {a!r}, now {b!r})")
     return out
@@ -430,7 +438,8 @@ class Trainer:
         if cfg.resume is not None:
             self.run_dir = Path(cfg.resume)
             ckpt = load_checkpoint(self.run_dir / "checkpoint.pt")
-            diff = config_mismatch(ckpt["config"], cfg.to_dict())
+            defaults = TrainConfig(task=cfg.task, encoder=cfg.encoder).to_dict()
+            diff = config_mismatch(ckpt["config"], cfg.to_dict(), defaults)
             if diff:
                 raise UsageError(f"config does not match the checkpoint in {self.run_dir}: {'; '.join(diff)}")
         else:
