@@ -77,3 +77,14 @@ def test_wilson_interval_by_hand():
     # 0 of 10: (0, 2 * 0.1388) -- never an empty interval at 0 as p +- 2 SE would give
     lo, hi = wilson_interval(0, 10)
     assert lo == 0.0 and abs(hi - 0.2775) < 1e-3
+
+
+def test_a_run_acting_with_its_own_cem_samples_is_evaluated_with_them(tmp_path, capsys):
+    args = TINY + ["--output-dir", str(tmp_path), "--run-name", "a", "--total-env-steps", "40"]
+    assert train_main(args + ["--act-cem-samples", "8"]) == 0
+    run = tmp_path / "a"
+    assert main(["--run", str(run), "--episodes", "2", "--subsets", "left", "--no-progress"]) == 0
+    (row,) = csv.DictReader((run / "eval_subsets.csv").open())
+    assert row["cem_samples"] == "8"  # the run trained its targets with 16 and acted with 8
+    assert train_main(TINY + ["--output-dir", str(tmp_path), "--act-cem-samples", "2"]) == 2
+    assert "act_cem_samples must be at least cem.num_elites=4" in capsys.readouterr().err

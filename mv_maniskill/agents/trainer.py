@@ -144,7 +144,11 @@ class TrainConfig:
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     """Optimisation settings."""
     cem: CEMConfig = field(default_factory=CEMConfig)
-    """CEM action selection settings."""
+    """CEM action selection settings (the TD target's maximiser, and acting's unless act_cem_samples)."""
+    act_cem_samples: int | None = None
+    """CEM samples when acting (collection, evaluation and mv-eval's default); default: cem.num_samples.
+    With CQL's gap term on the state diagnosis, acting with 64 while the targets use 32 gave 89/100
+    against 79/100; 64 in the targets too gave 32/100 (a max over more samples biases targets up)."""
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     """Exploration while collecting."""
     progress: bool = True
@@ -188,6 +192,10 @@ class TrainConfig:
             raise UsageError(
                 f"demo_dir: {self.demo_dir} is not an episode folder (no meta.json); make one with mv-collect"
             )
+        if self.act_cem_samples is not None and self.act_cem_samples < self.cem.num_elites:
+            raise UsageError(
+                f"act_cem_samples must be at least cem.num_elites={self.cem.num_elites}, got {self.act_cem_samples}"
+            )
         if self.tower not in TOWERS:
             raise UsageError(f"unknown tower {self.tower!r}; valid towers are {', '.join(TOWERS)}")
         if self.head_merge not in MERGES:
@@ -208,6 +216,12 @@ class TrainConfig:
         ):
             if getattr(self, name) < 1:
                 raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
+
+    def act_cem(self) -> CEMSampler:
+        """The maximiser the agent acts with (``cem`` with ``act_cem_samples`` samples, if set)."""
+        if self.act_cem_samples is None:
+            return CEMSampler(self.cem)
+        return CEMSampler(dataclasses.replace(self.cem, num_samples=self.act_cem_samples))
 
     def build_qnetwork(self, state_dim: int | None = None):
         """The Q-network this configuration describes (``state_dim`` for ``state_mlp``), on ``device``."""
@@ -461,6 +475,7 @@ class Trainer:
         state_dim = self.state_dim()
         self.qnet = cfg.build_qnetwork(state_dim)
         self.cem = CEMSampler(cfg.cem)
+        self.act_cem = cfg.act_cem()
         self.learner = Learner(self.qnet, cfg.learner, self.cem, seed=cfg.seed)
         self.policy_generator = torch.Generator().manual_seed(cfg.seed + 1)
         meta = {
@@ -502,7 +517,7 @@ class Trainer:
             self.discard_after(0, -1, -1)
         self.collector = Collector(
             self.envs,
-            QPolicy(self.qnet, self.cem, self.policy_generator),
+            QPolicy(self.qnet, self.act_cem, self.policy_generator),
             self.view_idx,
             cfg.uses_depth,
             cfg.exploration,
@@ -575,7 +590,7 @@ class Trainer:
         (an image env worker holds about 0.55 GB; starting two took 30 s on the 2-core machine under
         load, every evaluation). The collection episodes in flight are dropped, and the collector
         starts fresh ones (``collect/dropped_transitions``; env steps count them)."""
-        policy = QPolicy(self.qnet, self.cem, torch.Generator().manual_seed(self.cfg.seed + 2))
+        policy = QPolicy(self.qnet, self.act_cem, torch.Generator().manual_seed(self.cfg.seed + 2))
         t = time.time()
         out = evaluate(
             self.envs,

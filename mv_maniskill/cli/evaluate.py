@@ -44,7 +44,7 @@ class EvalConfig:
     out: Path | None = None
     """Folder for eval_subsets.csv / .png (default: the run folder)."""
     cem_samples: int | None = None
-    """CEM samples per iteration when acting (default: the run's own setting); more samples maximise
+    """CEM samples per iteration when acting (default: the run's act_cem_samples, else its cem's); more samples maximise
     the Q-function more closely at a cost in time per step (``scripts/cem_regret.py`` measures both)."""
     cem_iterations: int | None = None
     """CEM iterations when acting (default: the run's own setting)."""
@@ -140,9 +140,10 @@ def run(cfg: EvalConfig) -> list[dict]:
     else:
         subsets = parse_subsets(cfg.subsets, tcfg.views)
     tcfg.backend = cfg.backend
+    act = raw.get("act_cem_samples")  # the run's acting maximiser, unless overridden here
     overrides = {
         k: v
-        for k, v in (("num_samples", cfg.cem_samples), ("iterations", cfg.cem_iterations))
+        for k, v in (("num_samples", cfg.cem_samples or act), ("iterations", cfg.cem_iterations))
         if v is not None
     }
     cem = CEMSampler(CEMConfig(**{**raw.get("cem", {}), **overrides}))
