@@ -139,6 +139,37 @@ def test_torch_vector_env_with_batched_final_observation():
         assert bool(ep["success"])
 
 
+@pytest.mark.parametrize("num_envs", [2, 16])
+def test_final_observations_are_copied_once_per_step_however_many_envs_end(num_envs, monkeypatch):
+    # every env's episode lasts 3 steps, so all of them end together on steps 3 and 6; the batched torch
+    # final observation must be converted a fixed number of times per step, not once per finished env
+    import mv_maniskill.agents.collect as collect
+
+    base = gym.vector.SyncVectorEnv(
+        [lambda: CountingEnv(3) for _ in range(num_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+    )
+    envs = TorchBatchedFinalObs(base)
+    qnet = build_qnetwork("mv_siamese", 3, 4, embed_dim=8, channels=4)
+    col = Collector(envs, QPolicy(qnet, CEMSampler(), torch.Generator().manual_seed(0)), [0, 1, 2])
+    calls = []
+    real = collect.to_numpy
+    # count the conversions of torch tensors (device-to-host copies on a GPU); numpy passes through
+    monkeypatch.setattr(
+        collect, "to_numpy", lambda x: (calls.append(1) if isinstance(x, torch.Tensor) else None) or real(x)
+    )
+    per_step, eps = [], []
+    for _ in range(6):
+        calls.clear()
+        eps += col.step()
+        per_step.append(len(calls))
+    assert len(eps) == 2 * num_envs
+    for _, ep in eps:  # whole episodes that end on the true final frame (3), not the reset frame (0)
+        np.testing.assert_array_equal(ep["rgb"][:, 0, 0, 0, 0], np.arange(4))
+        assert bool(ep["success"])
+    assert per_step[2] == per_step[5] <= 10  # the same few conversions at 2 and at 16 envs
+    assert per_step[2] > per_step[0]  # the end steps also convert the final observations, once
+
+
 def test_synthetic_env_passes_gymnasium_checks_and_is_registered():
     from gymnasium.utils.env_checker import check_env
 

@@ -166,16 +166,23 @@ class _EpisodeBuffer:
 
 
 def _success(info: dict[str, Any], i: int, reward: float) -> bool:
-    if "success" in info and ("_success" not in info or to_numpy(info["_success"])[i]):
-        return bool(to_numpy(info["success"]).reshape(-1)[i])
+    if "success" in info and ("_success" not in info or info["_success"][i]):
+        return bool(info["success"].reshape(-1)[i])
     return reward > 0.5
 
 
-def _final_obs(info: dict[str, Any], i: int) -> dict[str, Any]:
+def _numpy_info(info: dict[str, Any]) -> dict[str, Any]:
+    """``success`` / ``_success`` of a step's info as numpy, converted once per step (not once per env)."""
+    return {k: to_numpy(info[k]) for k in ("success", "_success") if k in info}
+
+
+def _final_obs(info: dict[str, Any]) -> dict[str, np.ndarray] | Any:
+    """A step's final observations, batched dicts converted to numpy once per step: with hundreds of
+    GPU envs ending together, one copy of the batch instead of one copy per finished env."""
     final = info["final_obs"] if "final_obs" in info else info["final_observation"]
     if isinstance(final, dict):
-        return {k: to_numpy(v)[i] for k, v in final.items()}
-    return final[i]
+        return {k: to_numpy(v) for k, v in final.items()}
+    return final
 
 
 class Collector:
@@ -239,19 +246,29 @@ class Collector:
             to_numpy(trunc).reshape(-1),
         )
         finished = []
+        done_any = bool((term | trunc).any())
+        same_step = self.mode == gym.vector.AutoresetMode.SAME_STEP
+        step_info = _numpy_info(info) if done_any else {}
+        final_all = _final_obs(info) if done_any and same_step else None
+        final_info = _numpy_info(info.get("final_info", {})) if done_any and same_step else {}
         for i in range(self.envs.num_envs):
             if self.pending_reset[i]:
                 self.buffers[i] = _EpisodeBuffer(_index(obs, i))
                 self.pending_reset[i] = False
                 continue
             done = bool(term[i] or trunc[i])
-            if done and self.mode == gym.vector.AutoresetMode.SAME_STEP:
-                final = {k: to_numpy(v)[None] for k, v in _final_obs(info, i).items()}
+            if done and same_step:
+                one = (
+                    final_all[i]
+                    if not isinstance(final_all, dict)
+                    else {k: v[i] for k, v in final_all.items()}
+                )
+                final = {k: np.asarray(v)[None] for k, v in one.items()}
                 last = _index(select_views(final, self.view_idx, self.use_depth), 0)
-                success = _success(info.get("final_info", {}), i, float(reward[i]))
+                success = _success(final_info, i, float(reward[i]))
             else:
                 last = _index(obs, i)
-                success = _success(info, i, float(reward[i])) if done else False
+                success = _success(step_info, i, float(reward[i])) if done else False
             self.buffers[i].add(actions[i], last, reward[i], term[i], trunc[i])
             self.transitions += 1
             if done:
