@@ -135,7 +135,9 @@ def test_conservative_term_pushes_random_actions_down_and_layer_norm_is_there():
     torch.manual_seed(0)
     q = build_qnetwork("state_mlp", 3, 8, embed_dim=16, layer_norm=True, state_dim=4)
     assert any(isinstance(m, torch.nn.LayerNorm) for m in q.modules())
-    cfg = LearnerConfig(batch_size=32, conservative_weight=1.0, mc_bound=False, conservative_policy=False)
+    cfg = LearnerConfig(
+        batch_size=32, conservative_weight=1.0, mc_bound=False, conservative_policy=False, cql_weight=0.0
+    )
     learner = Learner(q, cfg)
     rng = np.random.default_rng(0)
     state = rng.normal(size=(32, 4)).astype(np.float32)

@@ -45,7 +45,8 @@ def test_eval_writes_one_row_per_subset(run_dir, capsys):
     for r in rows:
         assert int(r["episodes"]) == 4 and 0.0 <= float(r["success"]) <= 1.0
         assert 1 <= float(r["mean_length"]) <= 4  # the synthetic task allows at most 4 steps
-        assert (int(r["cem_samples"]), int(r["cem_iterations"])) == (16, 3)  # the run's own CEM
+        # the run's acting maximiser: act_cem_samples (default 64), not its targets' 16 samples
+        assert (int(r["cem_samples"]), int(r["cem_iterations"])) == (64, 3)
     assert (run_dir / "eval_subsets.png").stat().st_size > 1000
     assert "| shoulder+left+right |" in capsys.readouterr().out
 

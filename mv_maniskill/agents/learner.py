@@ -69,12 +69,15 @@ class LearnerConfig:
     """Also regress the action the greedy policy (CEM on the online network) picks in each replay state
     toward 0, as CQL pushes down the policy's actions (uniform samples rarely land near the data). Off
     by default: at weight 0.5 on the state diagnosis it drove every Q-value toward 0 (0/20)."""
-    cql_weight: float = 0.0
+    cql_weight: float = 0.1
     """Weight of CQL's gap term (Kumar et al. 2020) in probabilities: ``Q(s, a_pi) - Q(s, a_data)``
     with ``a_pi`` the action CEM picks on the online network in each replay state. It pushes down what
     the maximiser would exploit and pushes up the data's own action by the same amount, so it does
     nothing where CEM's pick has the data's value (unlike ``conservative_policy``, which regresses
-    the pick toward 0 in every state). 0 disables it."""
+    the pick toward 0 in every state). 0 disables it. State diagnosis of Stacking I (offline phase,
+    100 held-out episodes, 32 / 64 CEM samples when acting): 0: 51 / 40 %, 0.1: 69 / 77 %,
+    1.0: 79 / 89 %; the synthetic image test: 0: 0.64, 0.1: 0.62, 1.0: 0.23. Hence 0.1 by default
+    and 1.0 for the state diagnosis."""
     augment_pad: int = 4
     """Random-shift augmentation of the images by up to this many pixels per view (0 disables it)."""
     precision: Literal["float32", "bfloat16"] = "float32"

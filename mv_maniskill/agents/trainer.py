@@ -145,8 +145,8 @@ class TrainConfig:
     """Optimisation settings."""
     cem: CEMConfig = field(default_factory=CEMConfig)
     """CEM action selection settings (the TD target's maximiser, and acting's unless act_cem_samples)."""
-    act_cem_samples: int | None = None
-    """CEM samples when acting (collection, evaluation and mv-eval's default); default: cem.num_samples.
+    act_cem_samples: int | None = 64
+    """CEM samples when acting (collection, evaluation and mv-eval's default); None: cem.num_samples.
     With CQL's gap term on the state diagnosis, acting with 64 while the targets use 32 gave 89/100
     against 79/100; 64 in the targets too gave 32/100 (a max over more samples biases targets up)."""
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
