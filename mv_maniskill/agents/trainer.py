@@ -379,7 +379,8 @@ def plot_curve(log: MetricsLog, path: Path, title: str) -> None:
     for a in (a1, a2):
         a.set_ylabel("success rate")
         a.set_ylim(-0.02, 1.02)
-        a.legend(fontsize=8)
+        if a.get_legend_handles_labels()[0]:  # nothing to label before the first evaluation
+            a.legend(fontsize=8)
     for key in ("q/mean", "q/target_mean", "q/mc_return_mean", "q/random_action_mean"):
         if key in series:
             xs, ys = zip(*series[key])
