@@ -74,7 +74,7 @@ class LearnerConfig:
     with ``a_pi`` the action CEM picks on the online network in each replay state. It pushes down what
     the maximiser would exploit and pushes up the data's own action by the same amount, so it does
     nothing where CEM's pick has the data's value (unlike ``conservative_policy``, which regresses
-    the pick toward 0 in every state). 0 disables it. State diagnosis of Stacking I (offline phase,
+    the pick toward 0 in every state). 0 disables it. State diagnosis of Stacking I (seed 0, offline phase,
     100 held-out episodes, 32 / 64 CEM samples when acting): 0: 51 / 40 %, 0.1: 69 / 77 %,
     1.0: 79 / 89 %; the synthetic image test: 0: 0.64, 0.1: 0.62, 1.0: 0.23. Hence 0.1 by default
     and 1.0 for the state diagnosis."""
