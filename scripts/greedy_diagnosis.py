@@ -79,6 +79,9 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--seed", type=int, default=3_000_000, help="first episode seed (eval seeds by default)")
     p.add_argument("--trace", type=int, default=2, help="episodes to print step by step")
+    p.add_argument(
+        "--cem-samples", type=int, default=None, help="acting CEM samples (default: the run's, as mv-eval)"
+    )
     args = p.parse_args()
 
     from mv_maniskill.agents.cem import CEMConfig, CEMSampler
@@ -94,7 +97,11 @@ def main() -> None:
         resolution=cfg.resolution,
         step_penalty=cfg.step_penalty,
     )
-    policy = QPolicy(qnet, CEMSampler(CEMConfig(**raw.get("cem", {}))), torch.Generator().manual_seed(0))
+    cem = dict(raw.get("cem", {}))
+    samples = args.cem_samples or raw.get("act_cem_samples")
+    if samples:
+        cem["num_samples"] = samples
+    policy = QPolicy(qnet, CEMSampler(CEMConfig(**cem)), torch.Generator().manual_seed(0))
 
     def select(obs):
         batched = {k: v[None] for k, v in obs.items()} if isinstance(obs, dict) else obs[None]
@@ -104,7 +111,8 @@ def main() -> None:
     env.close()
     n = len(eps)
     print(
-        f"\n{cfg.task}, encoder {cfg.encoder}, {env_steps} env steps, {n} greedy episodes from seed {args.seed}\n"
+        f"\n{cfg.task}, encoder {cfg.encoder}, {env_steps} env steps, {n} greedy episodes from seed {args.seed}, "
+        f"CEM {policy.cem.config.num_samples} samples\n"
     )
     print("| milestone | episodes | first step (median) | meaning |")
     print("|---|---:|---:|---|")
