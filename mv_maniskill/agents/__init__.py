@@ -12,7 +12,7 @@
 from mv_maniskill.agents.cem import CEMConfig, CEMSampler
 from mv_maniskill.agents.encoders import ENCODERS, make_encoder
 from mv_maniskill.agents.learner import Learner, LearnerConfig, set_deterministic
-from mv_maniskill.agents.networks import QNetwork
+from mv_maniskill.agents.networks import CHANNELS, EMBED_DIM, QNetwork
 from mv_maniskill.agents.replay import EpisodeReplay
 
 
@@ -20,8 +20,8 @@ def build_qnetwork(
     encoder: str,
     num_views: int,
     resolution: int,
-    embed_dim: int = 64,
-    channels: int = 32,
+    embed_dim: int = EMBED_DIM,
+    channels: int = CHANNELS,
     layer_norm: bool = False,
     state_dim: int | None = None,
     merge: str = "add",

@@ -14,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from mv_maniskill.agents.networks import DEPTH_SCALE, RGB_SCALE, TOWERS
+from mv_maniskill.agents.networks import CHANNELS, DEPTH_SCALE, EMBED_DIM, RGB_SCALE, TOWERS
 
 
 def resolve_view_mask(view_mask: Tensor | None, batch: int, num_views: int, device: torch.device) -> Tensor:
@@ -59,8 +59,8 @@ class Encoder(nn.Module):
         self,
         num_views: int,
         resolution: int,
-        embed_dim: int = 64,
-        channels: int = 32,
+        embed_dim: int = EMBED_DIM,
+        channels: int = CHANNELS,
         tower: str = "strided",
     ):
         super().__init__()
@@ -101,7 +101,12 @@ class SingleViewEncoder(Encoder):
     max_views = 1
 
     def __init__(
-        self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32, tower: str = "strided"
+        self,
+        num_views: int,
+        resolution: int,
+        embed_dim: int = EMBED_DIM,
+        channels: int = CHANNELS,
+        tower: str = "strided",
     ):
         super().__init__(num_views, resolution, embed_dim, channels, tower)
         self.rgb_tower = self.tower()
@@ -120,7 +125,12 @@ class RGBDEncoder(Encoder):
     uses_depth = True
 
     def __init__(
-        self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32, tower: str = "strided"
+        self,
+        num_views: int,
+        resolution: int,
+        embed_dim: int = EMBED_DIM,
+        channels: int = CHANNELS,
+        tower: str = "strided",
     ):
         super().__init__(num_views, resolution, embed_dim, channels, tower)
         self.rgb_tower = self.tower()
@@ -141,7 +151,12 @@ class MultiTowerEncoder(Encoder):
     """``mv_towers``: one tower per view (separate weights), embeddings averaged over the kept views."""
 
     def __init__(
-        self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32, tower: str = "strided"
+        self,
+        num_views: int,
+        resolution: int,
+        embed_dim: int = EMBED_DIM,
+        channels: int = CHANNELS,
+        tower: str = "strided",
     ):
         super().__init__(num_views, resolution, embed_dim, channels, tower)
         self.towers = nn.ModuleList(self.tower() for _ in range(num_views))
@@ -173,7 +188,12 @@ class SiameseEncoder(Encoder):
     """``mv_siamese``: one tower shared by all views, embeddings averaged over the kept views."""
 
     def __init__(
-        self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32, tower: str = "strided"
+        self,
+        num_views: int,
+        resolution: int,
+        embed_dim: int = EMBED_DIM,
+        channels: int = CHANNELS,
+        tower: str = "strided",
     ):
         super().__init__(num_views, resolution, embed_dim, channels, tower)
         self.shared_tower = self.tower()
@@ -199,7 +219,12 @@ class QAggregateEncoder(Encoder):
     num_heads_per_view = True
 
     def __init__(
-        self, num_views: int, resolution: int, embed_dim: int = 64, channels: int = 32, tower: str = "strided"
+        self,
+        num_views: int,
+        resolution: int,
+        embed_dim: int = EMBED_DIM,
+        channels: int = CHANNELS,
+        tower: str = "strided",
     ):
         super().__init__(num_views, resolution, embed_dim, channels, tower)
         self.towers = nn.ModuleList(self.tower() for _ in range(num_views))
@@ -226,8 +251,8 @@ class StateMLPEncoder(Encoder):
         self,
         num_views: int,
         resolution: int,
-        embed_dim: int = 64,
-        channels: int = 32,
+        embed_dim: int = EMBED_DIM,
+        channels: int = CHANNELS,
         state_dim: int | None = None,
     ):
         super().__init__(num_views, resolution, embed_dim, channels)
@@ -273,8 +298,8 @@ def make_encoder(
     name: str,
     num_views: int,
     resolution: int,
-    embed_dim: int = 64,
-    channels: int = 32,
+    embed_dim: int = EMBED_DIM,
+    channels: int = CHANNELS,
     state_dim: int | None = None,
     tower: str = "strided",
 ) -> Encoder:

@@ -26,6 +26,10 @@ OBS_KEYS = frozenset({"rgb", "depth", "gripper"})
 RGB_SCALE = 1 / 255
 DEPTH_SCALE = 1 / 1000
 """Depth arrives in uint16 millimetres; the network sees metres."""
+EMBED_DIM = 64
+"""Default width of the tower embeddings and of the Q-head's dense layers (``--embed-dim``)."""
+CHANNELS = 32
+"""Default channels of every conv layer of a tower (``--channels``)."""
 
 
 def bf16_supported(device: torch.device) -> bool:
@@ -70,8 +74,8 @@ class ConvTower(nn.Module):
         self,
         in_channels: int,
         resolution: int,
-        embed_dim: int = 64,
-        channels: int = 32,
+        embed_dim: int = EMBED_DIM,
+        channels: int = CHANNELS,
         scale: float = RGB_SCALE,
     ):
         super().__init__()
@@ -107,8 +111,8 @@ class SpatialSoftmaxTower(nn.Module):
         self,
         in_channels: int,
         resolution: int,
-        embed_dim: int = 64,
-        channels: int = 32,
+        embed_dim: int = EMBED_DIM,
+        channels: int = CHANNELS,
         scale: float = RGB_SCALE,
     ):
         super().__init__()
@@ -150,7 +154,13 @@ class QHead(nn.Module):
     interactions (move by exactly the offset to the block) with fewer units.
     """
 
-    def __init__(self, embed_dim: int = 64, hidden: int = 64, layer_norm: bool = False, merge: str = "add"):
+    def __init__(
+        self,
+        embed_dim: int = EMBED_DIM,
+        hidden: int = EMBED_DIM,
+        layer_norm: bool = False,
+        merge: str = "add",
+    ):
         super().__init__()
         if merge not in MERGES:
             raise ValueError(f"unknown head merge {merge!r}; valid merges are {', '.join(MERGES)}")
@@ -244,7 +254,7 @@ class QNetwork(nn.Module):
     def __init__(
         self,
         encoder: nn.Module,
-        hidden: int = 64,
+        hidden: int = EMBED_DIM,
         layer_norm: bool = False,
         merge: str = "add",
         action_features: str = "raw",

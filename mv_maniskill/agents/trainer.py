@@ -42,7 +42,7 @@ from mv_maniskill.agents.encoders import (
     encoder_class,
 )
 from mv_maniskill.agents.learner import Learner, LearnerConfig, set_deterministic
-from mv_maniskill.agents.networks import ACTION_FEATURES, MERGES, TOWERS
+from mv_maniskill.agents.networks import ACTION_FEATURES, CHANNELS, EMBED_DIM, MERGES, TOWERS
 from mv_maniskill.agents.replay import EpisodeReplay
 from mv_maniskill.data import EpisodeDir, atomic_write_bytes, atomic_write_text
 from mv_maniskill.envs import BACKENDS
@@ -88,9 +88,9 @@ class TrainConfig:
     torch_threads: int = 1
     """Torch CPU threads (0: torch's default). One is fastest for these small networks on a shared CPU:
     on the 2-core test machine the default of 2 threads was 20 to 50 times slower under load."""
-    embed_dim: int = 64
+    embed_dim: int = EMBED_DIM
     """Width of the tower embeddings and of the Q-network's dense layers."""
-    channels: int = 32
+    channels: int = CHANNELS
     """Channels of every conv layer of a tower."""
     tower: str = "strided"
     """Per-view conv tower: strided (stride-2 convs to a 4x4 map, flattened) or spatial_softmax
