@@ -42,6 +42,13 @@ these tasks (36-38 at a 5 cm ``max_step``), so we take gamma 0.98 and p 0.005: t
 return from its first state is ``0.98^22 * 0.995 - 0.005 (1 - 0.98^22) / 0.02`` = 0.55 at 23 steps,
 and ``tests/test_horizon.py`` checks it is at least 0.3 on every task so that neither number can
 change without the other."""
+TRAIN_EVAL_SEED = 1_000_000
+"""First reset seed of the greedy evaluations during training (plus the run's seed); demonstrations
+start at 0, so none of them is an evaluation scene."""
+EVAL_SEED = 2_000_000
+"""First reset seed of ``mv-eval`` (and ``scripts/greedy_diagnosis.py``) by default: scenes no training
+run evaluates on. The README's reported figures use 3,000,000+ (where settings were chosen) and
+4,000,000+ (used once per report)."""
 DEFAULT_MAX_STEP = 0.1
 """Metres of end-effector displacement per unit of action. 10 cm (it was 5 cm) brings the oracle from
 36 to about 23 steps on Stacking I, so every step carries more of the value to learn; small moves stay

@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mv_maniskill.interface import EVAL_SEED
+
 MILESTONES = (
     ("over_block", "tool within 2 cm of the block in x-y"),
     ("closed_at_block", "gripper closed with the tool within 3 cm of the block's centre"),
@@ -77,7 +79,12 @@ def main() -> None:
         "--run", type=Path, required=True, help="run folder (or results/ folder) with checkpoint.pt"
     )
     p.add_argument("--episodes", type=int, default=20)
-    p.add_argument("--seed", type=int, default=3_000_000, help="first episode seed (eval seeds by default)")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=EVAL_SEED,
+        help="first episode seed (default: mv-eval's, interface.EVAL_SEED)",
+    )
     p.add_argument("--trace", type=int, default=2, help="episodes to print step by step")
     p.add_argument(
         "--cem-samples", type=int, default=None, help="acting CEM samples (default: the run's, as mv-eval)"

@@ -599,7 +599,7 @@ class Trainer:
             self.view_idx,
             self.cfg.eval_episodes,
             self.cfg.uses_depth,
-            seed=10**6 + self.cfg.seed,
+            seed=interface.TRAIN_EVAL_SEED + self.cfg.seed,
         )
         if self.collector is not None:
             out["collect/dropped_transitions"] = float(

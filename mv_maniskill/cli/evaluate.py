@@ -24,6 +24,8 @@ import torch
 import tyro
 from tqdm import tqdm
 
+from mv_maniskill.interface import EVAL_SEED
+
 
 @dataclass
 class EvalConfig:
@@ -39,7 +41,7 @@ class EvalConfig:
     """Parallel environments."""
     backend: str = "cpu"
     """Simulation backend: cpu or gpu."""
-    seed: int = 2_000_000
+    seed: int = EVAL_SEED
     """Seed of the evaluation episodes (the same for every subset, so subsets see the same scenes)."""
     out: Path | None = None
     """Folder for eval_subsets.csv / .png (default: the run folder)."""
