@@ -76,6 +76,10 @@ class Encoder(nn.Module):
             embed_dim,
             channels,
         )
+        self.build()
+
+    def build(self) -> None:
+        """Create the encoder's modules (its towers); the settings above are set when it runs."""
 
     @property
     def num_heads(self) -> int:
@@ -100,15 +104,7 @@ class SingleViewEncoder(Encoder):
 
     max_views = 1
 
-    def __init__(
-        self,
-        num_views: int,
-        resolution: int,
-        embed_dim: int = EMBED_DIM,
-        channels: int = CHANNELS,
-        tower: str = "strided",
-    ):
-        super().__init__(num_views, resolution, embed_dim, channels, tower)
+    def build(self) -> None:
         self.rgb_tower = self.tower()
 
     def forward(
@@ -124,18 +120,10 @@ class RGBDEncoder(Encoder):
     max_views = 1
     uses_depth = True
 
-    def __init__(
-        self,
-        num_views: int,
-        resolution: int,
-        embed_dim: int = EMBED_DIM,
-        channels: int = CHANNELS,
-        tower: str = "strided",
-    ):
-        super().__init__(num_views, resolution, embed_dim, channels, tower)
+    def build(self) -> None:
         self.rgb_tower = self.tower()
         self.depth_tower = self.tower(1, DEPTH_SCALE)
-        self.fuse = nn.Linear(2 * embed_dim, embed_dim)
+        self.fuse = nn.Linear(2 * self.embed_dim, self.embed_dim)
 
     def forward(
         self, rgb: Tensor, depth: Tensor | None, view_mask: Tensor | None = None
@@ -150,16 +138,8 @@ class RGBDEncoder(Encoder):
 class MultiTowerEncoder(Encoder):
     """``mv_towers``: one tower per view (separate weights), embeddings averaged over the kept views."""
 
-    def __init__(
-        self,
-        num_views: int,
-        resolution: int,
-        embed_dim: int = EMBED_DIM,
-        channels: int = CHANNELS,
-        tower: str = "strided",
-    ):
-        super().__init__(num_views, resolution, embed_dim, channels, tower)
-        self.towers = nn.ModuleList(self.tower() for _ in range(num_views))
+    def build(self) -> None:
+        self.towers = nn.ModuleList(self.tower() for _ in range(self.num_views))
 
     def training_mask(self, m: Tensor) -> Tensor:
         return m
@@ -187,15 +167,7 @@ class SensorDropoutEncoder(MultiTowerEncoder):
 class SiameseEncoder(Encoder):
     """``mv_siamese``: one tower shared by all views, embeddings averaged over the kept views."""
 
-    def __init__(
-        self,
-        num_views: int,
-        resolution: int,
-        embed_dim: int = EMBED_DIM,
-        channels: int = CHANNELS,
-        tower: str = "strided",
-    ):
-        super().__init__(num_views, resolution, embed_dim, channels, tower)
+    def build(self) -> None:
         self.shared_tower = self.tower()
 
     def forward(
@@ -218,16 +190,8 @@ class QAggregateEncoder(Encoder):
 
     num_heads_per_view = True
 
-    def __init__(
-        self,
-        num_views: int,
-        resolution: int,
-        embed_dim: int = EMBED_DIM,
-        channels: int = CHANNELS,
-        tower: str = "strided",
-    ):
-        super().__init__(num_views, resolution, embed_dim, channels, tower)
-        self.towers = nn.ModuleList(self.tower() for _ in range(num_views))
+    def build(self) -> None:
+        self.towers = nn.ModuleList(self.tower() for _ in range(self.num_views))
 
     def forward(
         self, rgb: Tensor, depth: Tensor | None, view_mask: Tensor | None = None
