@@ -233,6 +233,20 @@ class Collector:
         self.rng.bit_generator.state = state["rng"]
         self.policy.generator.set_state(state["policy_generator"])
 
+    def _final_frames(self, final: Any):
+        """``i -> env i's final observation`` (the agent's views) from a step's final observations:
+        a batched dict (ManiSkill's vector env) has its views selected once for the whole batch,
+        Gymnasium's one observation per env one env at a time."""
+        if isinstance(final, dict):
+            views = select_views(final, self.view_idx, self.use_depth)
+            return lambda i: _index(views, i)
+        return lambda i: _index(
+            select_views(
+                {k: np.asarray(v)[None] for k, v in final[i].items()}, self.view_idx, self.use_depth
+            ),
+            0,
+        )
+
     def step(self) -> list[tuple[int, dict[str, np.ndarray]]]:
         """One vector step; returns ``(env index, episode)`` for each episode it finished."""
         actions, self.last_q = self.policy.act(self.obs)
@@ -249,8 +263,9 @@ class Collector:
         done_any = bool((term | trunc).any())
         same_step = self.mode == gym.vector.AutoresetMode.SAME_STEP
         step_info = _numpy_info(info) if done_any else {}
-        final_all = _final_obs(info) if done_any and same_step else None
-        final_info = _numpy_info(info.get("final_info", {})) if done_any and same_step else {}
+        if done_any and same_step:
+            final_frame = self._final_frames(_final_obs(info))
+            final_info = _numpy_info(info.get("final_info", {}))
         for i in range(self.envs.num_envs):
             if self.pending_reset[i]:
                 self.buffers[i] = _EpisodeBuffer(_index(obs, i))
@@ -258,13 +273,7 @@ class Collector:
                 continue
             done = bool(term[i] or trunc[i])
             if done and same_step:
-                one = (
-                    final_all[i]
-                    if not isinstance(final_all, dict)
-                    else {k: v[i] for k, v in final_all.items()}
-                )
-                final = {k: np.asarray(v)[None] for k, v in one.items()}
-                last = _index(select_views(final, self.view_idx, self.use_depth), 0)
+                last = final_frame(i)
                 success = _success(final_info, i, float(reward[i]))
             else:
                 last = _index(obs, i)
@@ -273,7 +282,7 @@ class Collector:
             self.transitions += 1
             if done:
                 finished.append((i, self.buffers[i].episode(success, -1)))
-                if self.mode == gym.vector.AutoresetMode.SAME_STEP:
+                if same_step:
                     self.buffers[i] = _EpisodeBuffer(_index(obs, i))
                 else:
                     self.pending_reset[i] = True
