@@ -299,6 +299,7 @@ class MetricsLog:
             atomic_write_text(path, ",".join(self.HEADER) + "\n")
         self.tensorboard_dir = tensorboard_dir
         self.writer = None
+        self.purge_step: int | None = None
 
     def truncate_after(self, env_step: int, update: int | None = None) -> None:
         """Drop rows logged after ``env_step`` (or after ``update`` updates): they belong to a run
@@ -313,30 +314,33 @@ class MetricsLog:
         w.writeheader()
         w.writerows(rows)
         atomic_write_text(self.path, buf.getvalue())
-        self._open_tensorboard(purge_step=None if update is None else update + 1)
+        self.close()  # the next write reopens the event files, purging what lies past ``update``
+        self.purge_step = None if update is None else update + 1
 
-    def _open_tensorboard(self, purge_step: int | None) -> None:
-        if self.tensorboard_dir is None:
-            return
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-        except ImportError:  # tensorboard is a dependency; a broken install only loses the event files
-            warnings.warn("tensorboard is not installed; metrics go to metrics.csv only", stacklevel=2)
-            self.tensorboard_dir = None
-            return
-        self.close()
-        self.writer = SummaryWriter(str(self.tensorboard_dir), purge_step=purge_step)
+    def _tensorboard(self):
+        """The event-file writer, opened on first use (None without ``tensorboard_dir``)."""
+        if self.writer is None and self.tensorboard_dir is not None:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:  # tensorboard is a dependency; a broken install only loses the events
+                warnings.warn("tensorboard is not installed; metrics go to metrics.csv only", stacklevel=3)
+                self.tensorboard_dir = None
+                return None
+            self.writer = SummaryWriter(str(self.tensorboard_dir), purge_step=self.purge_step)
+            self.purge_step = None
+        return self.writer
 
     def log(self, env_step: int, update: int, metrics: dict[str, float]) -> None:
         with open(self.path, "a", newline="") as f:
             w = csv.writer(f, lineterminator="\n")
             for k, v in metrics.items():
                 w.writerow([env_step, update, k, f"{v:.6g}"])
-        if self.writer is not None:
-            self.writer.add_scalar("progress/env_steps", env_step, update)
+        writer = self._tensorboard()
+        if writer is not None:
+            writer.add_scalar("progress/env_steps", env_step, update)
             for k, v in metrics.items():
-                self.writer.add_scalar(k, v, update)
-            self.writer.flush()
+                writer.add_scalar(k, v, update)
+            writer.flush()
 
     def close(self) -> None:
         if self.writer is not None:
@@ -469,7 +473,6 @@ class Trainer:
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
         self.envs = make_envs(cfg, cfg.num_envs)
-        self.collector: Collector | None = None
         self.view_idx = list(range(len(cfg.views)))  # the envs render only cfg.views, in that order
         self.run_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.run_dir / "config.json", json.dumps(cfg.to_dict(), indent=2))
@@ -522,7 +525,7 @@ class Trainer:
             self.view_idx,
             cfg.uses_depth,
             cfg.exploration,
-            seed=cfg.seed + 7919 * (self.episodes_written + 1),
+            seed=self.collect_seed(),
         )
         if self.collector_state is not None:
             self.collector.load_state_dict(self.collector_state)
@@ -586,6 +589,11 @@ class Trainer:
         }
         save_checkpoint(self.run_dir / "checkpoint.pt", state)
 
+    def collect_seed(self) -> int:
+        """Reset seed of the collection envs, new after every episode written (start, resume, and the
+        restart after each evaluation)."""
+        return self.cfg.seed + 7919 * (self.episodes_written + 1)
+
     def evaluate(self) -> dict[str, float]:
         """Greedy episodes on the collection envs, with no second set of workers held for the run
         (an image env worker holds about 0.55 GB; starting two took 30 s on the 2-core machine under
@@ -601,10 +609,7 @@ class Trainer:
             self.cfg.uses_depth,
             seed=interface.TRAIN_EVAL_SEED + self.cfg.seed,
         )
-        if self.collector is not None:
-            out["collect/dropped_transitions"] = float(
-                self.collector.restart(self.cfg.seed + 7919 * (self.episodes_written + 1))
-            )
+        out["collect/dropped_transitions"] = float(self.collector.restart(self.collect_seed()))
         out["time/eval_s"] = time.time() - t
         return out
 
