@@ -91,12 +91,11 @@ def main() -> None:
     )
     args = p.parse_args()
 
-    from mv_maniskill.agents.cem import CEMConfig, CEMSampler
     from mv_maniskill.agents.collect import QPolicy, select_views
-    from mv_maniskill.cli.evaluate import load_run
+    from mv_maniskill.cli.evaluate import acting_cem, load_run
     from mv_maniskill.envs import make_env
 
-    cfg, qnet, raw, env_steps = load_run(args.run)
+    cfg, qnet, _, env_steps = load_run(args.run)
     env = make_env(
         cfg.task,
         obs_mode=cfg.obs_mode,
@@ -104,11 +103,7 @@ def main() -> None:
         resolution=cfg.resolution,
         step_penalty=cfg.step_penalty,
     )
-    cem = dict(raw.get("cem", {}))
-    samples = args.cem_samples or raw.get("act_cem_samples")
-    if samples:
-        cem["num_samples"] = samples
-    policy = QPolicy(qnet, CEMSampler(CEMConfig(**cem)), torch.Generator().manual_seed(0))
+    policy = QPolicy(qnet, acting_cem(cfg, args.cem_samples), torch.Generator().manual_seed(0))
 
     def select(obs):
         batched = {k: v[None] for k, v in obs.items()} if isinstance(obs, dict) else obs[None]

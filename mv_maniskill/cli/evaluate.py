@@ -13,6 +13,7 @@ with the other views masked out (never replaced by blank images). Prints a Markd
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import itertools
 import time
@@ -91,6 +92,7 @@ def parse_subsets(names: tuple[str, ...], views: tuple[str, ...]) -> list[tuple[
 def load_run(run: Path):
     """``(train config, Q-network with the run's latest weights, the checkpoint's raw config dict, its
     env steps)`` of a run folder."""
+    from mv_maniskill.agents.cem import CEMConfig
     from mv_maniskill.agents.trainer import TrainConfig
 
     path = run / "checkpoint.pt" if run.is_dir() else run
@@ -101,6 +103,8 @@ def load_run(run: Path):
         raise ValueError(f"{path} is not an mv-train checkpoint (it lacks config and learner state)")
     c = ckpt["config"]
     cfg = TrainConfig(
+        cem=CEMConfig(**c.get("cem", {})),
+        act_cem_samples=c.get("act_cem_samples"),  # runs from before it act with their cem
         task=c["task"],
         encoder=c["encoder"],
         views=tuple(c["views"]),
@@ -124,8 +128,18 @@ def load_run(run: Path):
     return cfg, qnet, c, int(ckpt.get("env_steps", 0))
 
 
+def acting_cem(tcfg, samples: int | None = None, iterations: int | None = None):
+    """The maximiser a run (a :func:`load_run` config) acts with: its ``act_cem_samples``, else its
+    ``cem``; ``samples`` and ``iterations`` override it."""
+    from mv_maniskill.agents.cem import CEMSampler
+
+    c = tcfg.act_cem().config
+    return CEMSampler(
+        dataclasses.replace(c, num_samples=samples or c.num_samples, iterations=iterations or c.iterations)
+    )
+
+
 def run(cfg: EvalConfig) -> list[dict]:
-    from mv_maniskill.agents.cem import CEMConfig, CEMSampler
     from mv_maniskill.agents.collect import QPolicy, evaluate
     from mv_maniskill.agents.trainer import make_envs
     from mv_maniskill.data import atomic_write_bytes, atomic_write_text
@@ -134,7 +148,7 @@ def run(cfg: EvalConfig) -> list[dict]:
         raise ValueError(f"episodes and num_envs must be at least 1, got {cfg.episodes} and {cfg.num_envs}")
     from mv_maniskill.agents.encoders import PRIVILEGED_ENCODERS
 
-    tcfg, qnet, raw, env_steps = load_run(cfg.run)
+    tcfg, qnet, _, env_steps = load_run(cfg.run)
     if tcfg.encoder in PRIVILEGED_ENCODERS and not cfg.subsets:
         # a privileged-state agent sees no camera, so every subset would be the same evaluation
         print(f"{tcfg.encoder} reads privileged state, not images: one evaluation, no view subsets")
@@ -142,13 +156,7 @@ def run(cfg: EvalConfig) -> list[dict]:
     else:
         subsets = parse_subsets(cfg.subsets, tcfg.views)
     tcfg.backend = cfg.backend
-    act = raw.get("act_cem_samples")  # the run's acting maximiser, unless overridden here
-    overrides = {
-        k: v
-        for k, v in (("num_samples", cfg.cem_samples or act), ("iterations", cfg.cem_iterations))
-        if v is not None
-    }
-    cem = CEMSampler(CEMConfig(**{**raw.get("cem", {}), **overrides}))
+    cem = acting_cem(tcfg, cfg.cem_samples, cfg.cem_iterations)
     envs = make_envs(tcfg, min(cfg.num_envs, cfg.episodes))
     rows = []
     try:
