@@ -185,7 +185,8 @@ class Learner:
             on = torch.tensor([0.5, 0.5, c.conservative_terminate_prob], device=self.device)
             rand[..., 3:] = (rand[..., 3:] < on).float()
             actions = torch.cat([actions, rand], 1)
-        if c.conservative_policy or c.cql_weight > 0:
+        uses_pick = c.conservative_policy or c.cql_weight > 0  # CEM's pick joins the scored actions
+        if uses_pick:
             frozen = State(state.embedding.detach(), state.weight, state.gripper)
             with torch.no_grad():
                 picked, _ = self.cem.select(
@@ -204,7 +205,7 @@ class Learner:
             metrics["q/random_action_mean"] = float(
                 torch.sigmoid(all_logits[:, 1 : 1 + c.conservative_samples].detach()).mean()
             )
-        if c.conservative_policy or c.cql_weight > 0:
+        if uses_pick:
             metrics["q/policy_action_mean"] = float(torch.sigmoid(all_logits[:, -1].detach()).mean())
         if c.cql_weight > 0:
             gap = (torch.sigmoid(all_logits[:, -1]) - torch.sigmoid(logits)).mean()
