@@ -234,6 +234,12 @@ class Learner:
         return metrics
 
     @torch.no_grad()
+    def sync_targets(self) -> None:
+        """Copy the online network into both target networks (after it was trained elsewhere)."""
+        self.target1.load_state_dict(self.q.state_dict())
+        self.target2.load_state_dict(self.q.state_dict())
+
+    @torch.no_grad()
     def update_targets(self) -> None:
         for t, p in zip(self.target1.parameters(), self.q.parameters()):
             t.lerp_(p, self.config.tau)

@@ -131,6 +131,15 @@ class TrainConfig:
     """Run folder to resume from its last checkpoint (the other flags must match its config)."""
     demo_dir: Path | None = None
     """Episode folder (mv_maniskill.data format) seeding the replay; for MVSynthetic-v0 scripted demos are recorded when omitted."""
+    pretrain_state_dir: Path | None = None
+    """State-mode episode folder holding the same episodes as demo_dir (recorded with one seed): the
+    labels of pretrain_updates. Privileged labels at training time only (a deviation from the paper,
+    see mv_maniskill.agents.pretrain); the agent still acts on images and the gripper bit."""
+    pretrain_updates: int = 0
+    """Supervised steps (batch 64, Adam 1e-3) training the image encoder to regress the state of the
+    demonstration frames from their images before the offline phase; 0: none (the paper)."""
+    freeze_encoder: bool = False
+    """Keep the pretrained encoder fixed during Q-learning (only the Q-head learns)."""
     synthetic_demos: int = 300
     """Scripted demonstrations recorded for MVSynthetic-v0 when no demo_dir is given."""
     replay_episodes: int = 1_000
@@ -192,6 +201,24 @@ class TrainConfig:
             raise UsageError(
                 f"demo_dir: {self.demo_dir} is not an episode folder (no meta.json); make one with mv-collect"
             )
+        if self.pretrain_updates < 0:
+            raise UsageError(f"pretrain_updates must be at least 0, got {self.pretrain_updates}")
+        if self.pretrain_updates > 0:
+            if self.encoder in PRIVILEGED_ENCODERS or self.task == SYNTHETIC_TASK:
+                raise UsageError(
+                    "pretrain_updates trains an image encoder on a simulated task's state labels"
+                )
+            if self.demo_dir is None or self.pretrain_state_dir is None:
+                raise UsageError(
+                    "pretrain_updates needs --demo-dir (images) and --pretrain-state-dir (the same episodes "
+                    "recorded with mv-collect --state and the same --seed)"
+                )
+            if not (Path(self.pretrain_state_dir) / "meta.json").exists():
+                raise UsageError(
+                    f"pretrain_state_dir: {self.pretrain_state_dir} is not an episode folder (no meta.json)"
+                )
+        if self.freeze_encoder and self.pretrain_updates == 0:
+            raise UsageError("freeze_encoder keeps a pretrained encoder fixed; set pretrain_updates too")
         if self.act_cem_samples is not None and self.act_cem_samples < self.cem.num_elites:
             raise UsageError(
                 f"act_cem_samples must be at least cem.num_elites={self.cem.num_elites}, got {self.act_cem_samples}"
@@ -515,6 +542,7 @@ class Trainer:
         self.wall_before = 0.0
         self.started: float | None = None
         self.collector_state: dict[str, Any] | None = None
+        self.pretrained = False
         if ckpt is not None:
             self.restore(ckpt)
         else:
@@ -572,6 +600,9 @@ class Trainer:
         self.replay.restore_online(self.episodes, self.episodes_written, self.cfg.views)
         self.replay.load_state_dict(ckpt["replay"])
         self.learner.load_state_dict(ckpt["learner"])
+        self.pretrained = bool(ckpt.get("pretrained", False))
+        if self.pretrained and self.cfg.freeze_encoder:
+            self.qnet.encoder.requires_grad_(False)
         if "collector" in ckpt:
             self.collector_state = ckpt["collector"]
         else:  # checkpoints from before Collector.state_dict
@@ -586,6 +617,7 @@ class Trainer:
             "learner": self.learner.state_dict(),
             "replay": self.replay.state_dict(),
             "collector": self.collector.state_dict(),
+            "pretrained": self.pretrained,
         }
         save_checkpoint(self.run_dir / "checkpoint.pt", state)
 
@@ -616,6 +648,41 @@ class Trainer:
     def close(self) -> None:
         self.log.close()
         self.envs.close()
+
+    def pretrain(self) -> None:
+        """State-supervised pretraining of the encoder on the demonstrations (see TrainConfig)."""
+        from mv_maniskill.agents.pretrain import paired_states, pretrain_encoder
+
+        cfg = self.cfg
+        t0 = time.time()
+        try:
+            states = paired_states(EpisodeDir(cfg.demo_dir), EpisodeDir(cfg.pretrain_state_dir))
+        except (FileNotFoundError, ValueError) as e:
+            raise UsageError(f"pretrain_state_dir: {e}") from None
+        result = pretrain_encoder(
+            self.qnet.encoder,
+            [ep["rgb"] for ep in self.replay.demos],
+            states,
+            cfg.pretrain_updates,
+            augment_pad=cfg.learner.augment_pad,
+            precision=self.learner.precision,
+            seed=cfg.seed,
+            progress=cfg.progress,
+        )
+        self.learner.sync_targets()
+        if cfg.freeze_encoder:
+            self.qnet.encoder.requires_grad_(False)
+        self.pretrained = True
+        self.log.log(
+            self.env_steps,
+            self.learner.updates,
+            {
+                "pretrain/heldout_rmse_m": result.heldout_rmse,
+                "pretrain/train_rmse_m": result.train_rmse,
+                "time/pretrain_s": time.time() - t0,
+            },
+        )
+        self.checkpoint()
 
     def offline_phase(self) -> None:
         """Updates on the demonstrations alone (resumable: it runs up to ``offline_updates`` in total)."""
@@ -658,6 +725,8 @@ class Trainer:
         bar = tqdm(
             total=cfg.total_env_steps, initial=self.env_steps, disable=not cfg.progress, dynamic_ncols=True
         )
+        if cfg.pretrain_updates > 0 and not self.pretrained:
+            self.pretrain()
         if self.learner.updates < cfg.offline_updates:
             self.offline_phase()
         while self.env_steps < cfg.total_env_steps:

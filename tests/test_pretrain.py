@@ -1,0 +1,133 @@
+"""State-supervised encoder pretraining: pairing image and state episodes, the regression itself,
+and mv-train's --pretrain-updates / --freeze-encoder end to end on the real simulator."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from mv_maniskill.agents.encoders import make_encoder
+from mv_maniskill.agents.pretrain import StatePretrainer, paired_states
+from mv_maniskill.cli import collect
+from mv_maniskill.cli.train import main as train_main
+from mv_maniskill.data import EpisodeDir
+
+
+def square_episodes(n: int, steps: int = 6, res: int = 16, seed: int = 0):
+    """Episodes whose one view shows a white 3x3 square on black at a known pixel: state = (x, y) of
+    its centre in metres-like units (pixel / 100), so the label is a function of the image alone."""
+    rng = np.random.default_rng(seed)
+    frames, states = [], []
+    for _ in range(n):
+        xy = rng.integers(2, res - 2, size=(steps, 2))
+        img = np.zeros((steps, 1, res, res, 3), np.uint8)
+        for t, (x, y) in enumerate(xy):
+            img[t, 0, y - 1 : y + 2, x - 1 : x + 2] = 255
+        frames.append(img)
+        states.append(xy.astype(np.float32) / 100)
+    return frames, states
+
+
+def test_pretraining_regresses_a_position_that_the_images_show():
+    torch.manual_seed(0)
+    frames, states = square_episodes(60)
+    enc = make_encoder("mv_towers", 1, 16, embed_dim=32, channels=16)
+    pt = StatePretrainer(enc, frames, states, batch_size=32, lr=3e-3, augment_pad=0, seed=0, heldout=0.2)
+    # the mean predictor's error on held-out frames: positions uniform on 2..13 px, i.e. 0.02..0.13
+    floor = float(
+        (pt.head.mean / 10 - pt.target[torch.from_numpy(pt.test_rows)] / 10).pow(2).sum(-1).mean().sqrt()
+    )
+    assert 0.035 < floor < 0.065  # sqrt(2 * var(U{2..13}) / 100^2) = sqrt(2 * 11.9) / 100 = 0.049
+    before = pt.rmse(pt.test_rows)
+    for _ in range(400):
+        pt.step()
+    res = pt.result()
+    assert res.steps == 400
+    assert res.heldout_rmse < 0.4 * floor  # within 2 px of a square it never saw at that place and time
+    assert res.heldout_rmse < 0.5 * before
+
+
+def _write(folder, task, obs_mode, eps):
+    d = EpisodeDir(folder, {"task": task, "obs_mode": obs_mode})
+    for i, ep in enumerate(eps):
+        d.write(i, ep)
+    return d
+
+
+def _episode(seed: int, steps: int, key: str, shape):
+    return {
+        key: np.zeros((steps + 1, *shape), np.uint8 if key == "rgb" else np.float32),
+        "gripper": np.zeros((steps + 1, 1), np.float32),
+        "action": np.full((steps, 6), seed / 10, np.float32),
+        "reward": np.zeros(steps, np.float32),
+        "terminated": np.zeros(steps, bool),
+        "truncated": np.zeros(steps, bool),
+        "success": np.array(False),
+        "seed": np.array(seed),
+    }
+
+
+def test_pairing_refuses_episodes_that_are_not_the_same(tmp_path):
+    rgb = _write(tmp_path / "rgb", "T", "rgb", [_episode(s, 3, "rgb", (1, 4, 4, 3)) for s in (5, 6)])
+    good = _write(tmp_path / "s", "T", "state", [_episode(s, 3, "state", (4,)) for s in (5, 6)])
+    assert [len(s) for s in paired_states(rgb, good)] == [4, 4]
+    other_seed = _write(tmp_path / "s2", "T", "state", [_episode(s, 3, "state", (4,)) for s in (5, 7)])
+    with pytest.raises(ValueError, match="episode 1 differs.*seed 6.*seed 7"):
+        paired_states(rgb, other_seed)
+    short = _write(tmp_path / "s3", "T", "state", [_episode(5, 3, "state", (4,))])
+    with pytest.raises(ValueError, match="lacks episode 1"):
+        paired_states(rgb, short)
+    other_task = _write(tmp_path / "s4", "U", "state", [_episode(s, 3, "state", (4,)) for s in (5, 6)])
+    with pytest.raises(ValueError, match="holds T but .* holds U"):
+        paired_states(rgb, other_task)
+    with pytest.raises(ValueError, match="not 'state'"):
+        paired_states(rgb, rgb)
+
+
+TASK = "MVStackLarge-v1"
+
+
+@pytest.fixture(scope="module")
+def paired_demos(tmp_path_factory):
+    """Two scripted episodes of Stacking I recorded once with images (16x16) and once with state."""
+    root = tmp_path_factory.mktemp("paired")
+    common = ["--task", TASK, "--episodes", "2", "--seed", "3", "--policy", "demo", "--no-progress"]
+    assert collect.main([*common, "--out", str(root / "rgb"), "--resolution", "16", "--no-depth"]) == 0
+    assert collect.main([*common, "--out", str(root / "state"), "--state"]) == 0
+    return root
+
+
+def test_state_and_image_recordings_of_one_seed_are_the_same_episodes(paired_demos):
+    states = paired_states(EpisodeDir(paired_demos / "rgb"), EpisodeDir(paired_demos / "state"))
+    # pairing checked each episode's seed, length and every action: the scripted policy acts on the
+    # simulator, so the observation mode does not change what it does
+    assert len(states) == 2
+    assert all(np.isfinite(s).all() and s.shape[1] == 16 for s in states)
+
+
+def test_mv_train_pretrains_then_freezes_the_encoder(paired_demos, tmp_path, capsys):
+    args = [
+        "--task", TASK, "--encoder", "mv_towers", "--resolution", "16", "--num-envs", "1",
+        "--embed-dim", "16", "--channels", "8", "--eval-episodes", "1", "--no-progress",
+        "--learner.batch-size", "8", "--learning-starts", "8", "--cem.num-samples", "8",
+        "--cem.num-elites", "2", "--act-cem-samples", "8", "--no-tensorboard",
+        "--demo-dir", str(paired_demos / "rgb"), "--output-dir", str(tmp_path), "--run-name", "r",
+        "--offline-updates", "5", "--total-env-steps", "1",
+    ]  # fmt: skip
+    assert train_main(args + ["--freeze-encoder"]) == 2
+    assert "freeze_encoder keeps a pretrained encoder fixed" in capsys.readouterr().err
+    assert train_main(args + ["--pretrain-updates", "10"]) == 2
+    assert "--pretrain-state-dir" in capsys.readouterr().err
+    full = args + ["--pretrain-updates", "10", "--pretrain-state-dir", str(paired_demos / "state")]
+    assert train_main(full + ["--freeze-encoder"]) == 0
+    ck = torch.load(tmp_path / "r" / "checkpoint.pt", weights_only=False)
+    assert ck["pretrained"] is True and ck["learner"]["updates"] >= 5
+    q, t1 = ck["learner"]["q"], ck["learner"]["target1"]
+    enc = [k for k in q if k.startswith("encoder.")]
+    head = [k for k in q if k.startswith("heads.")]
+    # the targets were synced to the pretrained encoder and it never moved; the head did learn
+    assert enc and all(torch.equal(q[k], t1[k]) for k in enc)
+    assert any(not torch.equal(q[k], t1[k]) for k in head)
+    rows = (tmp_path / "r" / "metrics.csv").read_text().splitlines()
+    assert any(",pretrain/heldout_rmse_m," in r for r in rows)
