@@ -30,6 +30,10 @@ from mv_maniskill.data import EpisodeDir
 
 STATE_SCALE = 10.0
 """Positions arrive in metres; the regression works in decimetres (as ``state_mlp`` sees them)."""
+HUBER_DELTA = 0.5
+"""Errors above 5 cm (0.5 dm) cost linearly, not quadratically: a block knocked out of the bins, out
+of every camera's view, sits 30-50 cm off (444 mm RMSE on those 1.7 % of frames, 19-25 mm on the
+frames of the first three quarters of the episodes) and a squared loss spent the steps on them."""
 
 
 def paired_states(images: EpisodeDir, states: EpisodeDir) -> list[np.ndarray]:
@@ -80,17 +84,20 @@ class StateHead(nn.Module):
 
 @dataclass
 class PretrainResult:
-    """What pretraining reached: RMSE (metres) of the state on held-out and on training frames."""
+    """What pretraining reached on held-out and on training frames, in metres: the RMSE of the state
+    vector, and the median over frames of its error's norm (outliers such as a block knocked out of
+    view dominate the RMSE)."""
 
     steps: int
     heldout_rmse: float
     train_rmse: float
+    heldout_median: float
     head: StateHead
 
 
 class StatePretrainer:
     """Trains ``encoder`` and a fresh :class:`StateHead` to regress the state of each frame from its
-    images (mean squared error in decimetres, random-shift augmented, Adam).
+    images (Huber loss in decimetres, see :data:`HUBER_DELTA`; random-shift augmented, Adam).
 
     ``frames[i]`` (T+1, V, H, W, 3) uint8 and ``states[i]`` (T+1, D) are one episode. The last
     ``heldout`` share of the episodes is left out of training and measured, so over-fitting shows.
@@ -151,7 +158,9 @@ class StatePretrainer:
         (x,) = random_shift([self.images[idx]], self.augment_pad, self.generator)
         with autocast(self.precision, self.device):
             emb, w = self.encoder(x, None)
-        loss = (self.head(emb, w) - self.target[idx]).pow(2).sum(-1).mean()
+        err = self.head(emb, w) - self.target[idx]
+        loss = torch.nn.functional.huber_loss(err, torch.zeros_like(err), delta=HUBER_DELTA, reduction="sum")
+        loss = loss / len(idx)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
@@ -175,8 +184,18 @@ class StatePretrainer:
         """Root mean squared error (metres) of the whole state vector over ``rows``."""
         return float(self.errors(rows).pow(2).sum(-1).mean().sqrt())
 
+    def median_error(self, rows: np.ndarray) -> float:
+        """Median over ``rows`` of the norm of the state's error (metres)."""
+        return float(self.errors(rows).norm(dim=-1).median())
+
     def result(self) -> PretrainResult:
-        return PretrainResult(self.steps, self.rmse(self.test_rows), self.rmse(self.train_probe), self.head)
+        return PretrainResult(
+            self.steps,
+            self.rmse(self.test_rows),
+            self.rmse(self.train_probe),
+            self.median_error(self.test_rows),
+            self.head,
+        )
 
 
 def pretrain_encoder(

@@ -679,6 +679,7 @@ class Trainer:
             {
                 "pretrain/heldout_rmse_m": result.heldout_rmse,
                 "pretrain/train_rmse_m": result.train_rmse,
+                "pretrain/heldout_median_m": result.heldout_median,
                 "time/pretrain_s": time.time() - t0,
             },
         )

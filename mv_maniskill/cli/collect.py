@@ -87,6 +87,8 @@ def folder_meta(cfg: CollectConfig, policy, max_episode_steps: int | None) -> di
         "max_episode_steps": max_episode_steps,
         "step_penalty": itf.DEFAULT_STEP_PENALTY,
         "policy": policy_settings(policy),
+        # folders written before the scene was rebuilt per episode cannot be extended reproducibly
+        "fresh_scene_per_episode": True,
     }
     return json.loads(json.dumps(meta))
 
@@ -110,7 +112,18 @@ def collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None =
     summary = dict(written=0, successes=0, held=len(have), out=str(cfg.out))
     if not todo:
         return summary
-    env = gym.make(cfg.task, obs_mode=cfg.obs_mode, cameras=cfg.cameras, resolution=cfg.resolution)
+    # a fresh PhysX scene every episode: a reset restores every pose, velocity and drive target, yet
+    # the solver keeps history from earlier contacts (impulses differed at the first grasp sub-step
+    # with all readable state equal), so without it an episode depended on the episodes before it in
+    # the process and an extended folder differed from an uninterrupted one (665 of 2,000 episodes).
+    # It costs 0.08 -> 0.22 s per state episode, 0.7 -> 1.4 s with 64 px RGB-D (measured under load).
+    env = gym.make(
+        cfg.task,
+        obs_mode=cfg.obs_mode,
+        cameras=cfg.cameras,
+        resolution=cfg.resolution,
+        reconfiguration_freq=1,
+    )
     try:
         bar = tqdm(total=cfg.episodes, initial=cfg.episodes - len(todo), disable=not cfg.progress, unit="ep")
         for i in todo:

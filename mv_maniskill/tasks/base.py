@@ -150,6 +150,7 @@ class MVBinEnv(BaseEnv):
         super()._load_agent(options, sapien.Pose())
 
     def _load_scene(self, options: dict):
+        self._recolorable = []  # rebuilt with the scene (a reconfiguration builds new blocks)
         self.floor = sc.build_floor(self.scene)
         self.bins = {name: sc.build_bin(self.scene, name) for name in ("left", "right")}
         self.camera_mounts = {name: sc.build_camera_mount(self.scene, name) for name in self.cameras}
@@ -168,7 +169,7 @@ class MVBinEnv(BaseEnv):
                 c = colors[int(self._batched_episode_rng[i].randint(len(colors)))]
                 parts.append(sc.build_block(self.scene, f"{prefix}{k}-{i}", half, c, index=k, scene_idxs=[i]))
             blocks.append(Actor.merge(parts, name=f"{prefix}{k}"))
-        self._recolorable = getattr(self, "_recolorable", []) + [(b, colors) for b in blocks]
+        self._recolorable = self._recolorable + [(b, colors) for b in blocks]
         return blocks
 
     # ------------------------------------------------------------------ episodes

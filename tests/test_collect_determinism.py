@@ -1,0 +1,53 @@
+"""mv-collect's promise: episode i depends only on seed + i, so a collection that is stopped and
+extended holds exactly what one uninterrupted run would (state observations: fast, no rendering)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import mv_maniskill  # noqa: F401  (registers the tasks)
+from mv_maniskill.cli import collect
+from mv_maniskill.data import EpisodeDir
+from mv_maniskill.scripted import DemoConfig, make_policy, run_episode
+
+KEYS = ("state", "gripper", "action", "reward", "terminated", "truncated", "success", "seed")
+
+
+def _collect(out, episodes: int, task: str) -> None:
+    cfg = collect.CollectConfig(task=task, out=out, episodes=episodes, state=True, progress=False)
+    collect.collect(cfg)
+
+
+def _same(a: dict, b: dict) -> bool:
+    return all(a[k].shape == b[k].shape and np.array_equal(a[k], b[k]) for k in KEYS)
+
+
+@pytest.mark.parametrize("task", ["MVStackLarge-v1"])
+def test_extended_collection_equals_uninterrupted_one(tmp_path, task):
+    # seed 0 then seed 1 in one env gives another episode 1 than seed 1 alone (before the fix)
+    _collect(tmp_path / "one_run", 3, task)
+    _collect(tmp_path / "extended", 1, task)
+    _collect(tmp_path / "extended", 3, task)  # a new process would do the same: a new env
+    a, b = EpisodeDir(tmp_path / "one_run"), EpisodeDir(tmp_path / "extended")
+    assert a.indices() == b.indices() == [0, 1, 2]
+    for i in range(3):
+        assert _same(a.read(i), b.read(i)), f"episode {i} depends on the episodes before it"
+
+
+def test_reconfigured_env_matches_a_fresh_one():
+    # what the fix relies on: with a fresh scene per episode, episode k after others equals a fresh env's episode k
+    task = "MVStackLarge-v1"
+    env = gym.make(task, obs_mode="state", reconfiguration_freq=1)
+    policy = make_policy(task, "demo", 1, noise=DemoConfig(), seed=0)
+    try:
+        long = [run_episode(env, policy, s, record=True).to_arrays() for s in range(3)]
+    finally:
+        env.close()
+    fresh = gym.make(task, obs_mode="state")
+    try:
+        ep = run_episode(fresh, make_policy(task, "demo", 1, noise=DemoConfig(), seed=0), 2, record=True)
+    finally:
+        fresh.close()
+    assert _same(long[2], ep.to_arrays())
