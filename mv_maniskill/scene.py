@@ -7,7 +7,9 @@ World frame = robot base frame: x forward, y to the robot's left, z up, origin a
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,11 +105,212 @@ def sample_bin_offsets(b: int, noise_scale: float = 1.0) -> torch.Tensor:
 
 # --------------------------------------------------------------------------- placement
 class PlacementError(RuntimeError):
-    """Raised when objects cannot be placed without overlapping."""
+    """Raised when objects cannot be placed without overlapping; ``env_ids`` names the envs that jammed."""
+
+    def __init__(self, message: str, env_ids: list[int] | None = None):
+        super().__init__(message)
+        self.env_ids = list(env_ids or [])
 
 
 WALL_MARGIN = 0.03
 """Default gap (m) between an object and a bin wall: room for an open finger (1 cm past a 5 cm block, 1.2 cm thick)."""
+PLACEMENT_ATTEMPTS = 5
+"""Random layouts drawn for an env (the first and, for an env that jams, fresh ones for that env only)
+before it gets :func:`fallback_layout` or :class:`PlacementError`."""
+
+Draw = Callable[[torch.Tensor, int], torch.Tensor]
+"""``draw(rows, tries)``: (len(rows), tries, 2) uniform numbers in [0, 1) for the given rows of a
+placement batch (``rows`` indexes the batch, so a per-env generator can serve each row)."""
+
+
+def global_draw(rows: torch.Tensor, tries: int) -> torch.Tensor:
+    """:data:`Draw` from torch's global generator (on ``rows``' device): one ``torch.rand`` per call."""
+    return torch.rand(len(rows), tries, 2, device=rows.device)
+
+
+def per_row_draw(generators) -> Draw:
+    """:data:`Draw` that takes row ``i``'s numbers from ``generators[i]`` only, so a row's layout does
+    not depend on the other rows of the batch (nor on how many there are)."""
+
+    def draw(rows: torch.Tensor, tries: int) -> torch.Tensor:
+        return torch.stack(
+            [
+                torch.rand(tries, 2, generator=generators[r], device=generators[r].device)
+                for r in rows.tolist()
+            ]
+        )
+
+    return draw
+
+
+@dataclass(frozen=True)
+class Placement:
+    """What :func:`place_objects` returns, one row per env of the batch."""
+
+    xy: torch.Tensor
+    """(b, n, 2) object positions."""
+    layouts: torch.Tensor
+    """(b,) long: random layouts drawn for the row (1 when the first one fitted)."""
+    fallback: torch.Tensor
+    """(b,) bool: the row jammed in every random layout and holds :func:`fallback_layout`."""
+
+
+def _object_limits(half_sizes, wall_margin: float) -> list[float]:
+    """Half width of the square each object's centre may take (its wall gap kept); raises if none."""
+    lims = []
+    for j, h in enumerate(half_sizes):
+        lim = BIN_INNER / 2 - h - wall_margin
+        if lim <= 0:
+            raise PlacementError(
+                f"object {j} (half size {h} m) does not fit in a {BIN_INNER} m bin with wall margin {wall_margin} m"
+            )
+        lims.append(lim)
+    return lims
+
+
+@functools.lru_cache(maxsize=64)
+def _fallback_offsets(half_sizes: tuple[float, ...], margin: float, wall_margin: float) -> tuple:
+    n = len(half_sizes)
+    lims = _object_limits(half_sizes, wall_margin)
+    cols = math.ceil(math.sqrt(n))
+    rows = math.ceil(n / cols) if n else 0
+    lim = min(lims) if n else 0.0
+
+    def spread(k: int) -> list[float]:
+        return [0.0] if k == 1 else [-lim + 2 * lim * i / (k - 1) for i in range(k)]
+
+    xs, ys = spread(cols), spread(max(rows, 1))
+    offsets = tuple((xs[i % cols], ys[i // cols]) for i in range(n))
+    for i in range(n):
+        for j in range(i):
+            gap = max(abs(offsets[i][0] - offsets[j][0]), abs(offsets[i][1] - offsets[j][1]))
+            if gap < half_sizes[i] + half_sizes[j] + margin:
+                raise PlacementError(
+                    f"no fallback layout: objects {j} and {i} of a {cols} x {rows} grid in a {BIN_INNER} m bin "
+                    f"(wall margin {wall_margin} m) are {gap:.4f} m apart, less than their half sizes "
+                    f"{half_sizes[j]} + {half_sizes[i]} m plus the margin {margin} m"
+                )
+    return offsets
+
+
+def fallback_layout(half_sizes, margin: float = 0.01, wall_margin: float = WALL_MARGIN) -> torch.Tensor:
+    """(n, 2) fixed offsets from the bin centre: the known-good layout an env gets when its random
+    layouts all jam. The objects lie on a ``ceil(sqrt(n))``-column grid (x) of ``ceil(n / columns)``
+    rows (y) spread over the whole square their centres may take, filled row by row (one object: the
+    centre). Raises :class:`PlacementError` if that grid breaks ``margin`` or ``wall_margin``."""
+    offsets = _fallback_offsets(tuple(float(h) for h in half_sizes), float(margin), float(wall_margin))
+    return torch.tensor(offsets, dtype=torch.float32).reshape(len(half_sizes), 2)
+
+
+def _draw_layout(bin_xy, half_sizes, lims, margin, tries, occupied, draw, rows):
+    """One random layout for every row: (m, n, 2) positions and (m,) the first object that found no
+    spot in the row (-1 if none). A jammed row goes on drawing, so each row consumes the same numbers."""
+    m = len(rows)
+    placed = list(occupied)
+    bad = torch.full((m,), -1, dtype=torch.long, device=bin_xy.device)
+    out = []
+    for j, (h, lim) in enumerate(zip(half_sizes, lims)):
+        cand = (draw(rows, tries) * 2 - 1) * lim + bin_xy[:, None, :]
+        ok = torch.ones(m, tries, dtype=torch.bool, device=bin_xy.device)
+        for xy, ph in placed:
+            gap = (cand - xy[:, None, :]).abs().amax(dim=-1)  # Chebyshev distance between square centres
+            ok &= gap >= h + ph + margin
+        bad = torch.where((bad < 0) & ~ok.any(dim=1), j, bad)
+        first = ok.float().argmax(dim=1)
+        xy = cand[torch.arange(m, device=bin_xy.device), first]
+        placed.append((xy, h))
+        out.append(xy)
+    return torch.stack(out, dim=1), bad
+
+
+def place_objects(
+    bin_xy: torch.Tensor,
+    half_sizes: list[float],
+    margin: float = 0.01,
+    wall_margin: float = WALL_MARGIN,
+    tries: int = 256,
+    occupied=None,
+    *,
+    attempts: int | None = None,
+    env_idx=None,
+    fallback: bool = True,
+    draw: Draw | None = None,
+) -> Placement:
+    """Sample non-overlapping, axis-aligned positions for square objects inside a bin, batched over envs.
+
+    ``bin_xy``: (b, 2) bin centres; ``half_sizes``: half edge of each object (also the footprint of
+    already ``occupied`` objects given as a list of ((b, 2) xy, half)). Each object keeps at least
+    ``wall_margin`` from the walls and ``margin`` from every other object; object ``j`` takes the first
+    of ``tries`` uniform candidates that fits. A row (env) in which some object finds no spot jams and
+    only that row is drawn again, up to ``attempts`` layouts in all (default
+    :data:`PLACEMENT_ATTEMPTS`); the other rows keep their first layout, which does not depend on the
+    jammed rows. Numbers come from ``draw`` (default :func:`global_draw`): the first layout draws
+    ``n`` times for all ``b`` rows, as one layout always did, and each fresh layout ``n`` times for the
+    rows that jammed, so the same inputs and generator state give the same result.
+
+    A row that jams in every layout gets :func:`fallback_layout` when ``fallback`` is true (its
+    ``Placement.fallback`` is set; the grid must be valid, else :class:`PlacementError` at once), or
+    raises :class:`PlacementError` naming the env: ``env_idx[row]`` when ``env_idx`` (b,) is given,
+    the row otherwise. With ``occupied`` objects a fallback row that overlaps one raises too.
+    """
+    attempts = PLACEMENT_ATTEMPTS if attempts is None else int(attempts)
+    if tries < 1 or attempts < 1:
+        raise ValueError(f"tries and attempts must be at least 1, got {tries} and {attempts}")
+    draw = global_draw if draw is None else draw
+    b, n, dev = bin_xy.shape[0], len(half_sizes), bin_xy.device
+    if env_idx is not None and len(env_idx) != b:
+        raise ValueError(f"env_idx has {len(env_idx)} entries for {b} bins")
+    lims = _object_limits(half_sizes, wall_margin)
+    if fallback:  # a grid that breaks the margins is the setting's error: raise at once, not on a jam
+        fallback_layout(half_sizes, margin, wall_margin)
+    occupied = list(occupied or [])
+    xy = torch.zeros(b, n, 2, dtype=bin_xy.dtype, device=dev)
+    layouts = torch.zeros(b, dtype=torch.long, device=dev)
+    fell = torch.zeros(b, dtype=torch.bool, device=dev)
+    if n == 0:
+        return Placement(xy, layouts, fell)
+    rows = torch.arange(b, device=dev)
+    for _ in range(attempts):
+        got, bad = _draw_layout(
+            bin_xy[rows], half_sizes, lims, margin, tries, [(o[rows], h) for o, h in occupied], draw, rows
+        )
+        xy[rows] = got
+        layouts[rows] += 1
+        jammed = bad >= 0
+        if not bool(jammed.any()):
+            return Placement(xy, layouts, fell)
+        rows, bad = rows[jammed], bad[jammed]
+
+    def jam_error(template: str, rs: list[int], objs: list[int]) -> PlacementError:
+        envs = rs if env_idx is None else [int(env_idx[r]) for r in rs]
+        msg = template.format(j=objs[0], h=half_sizes[objs[0]], env=envs[0])
+        if len(envs) > 1:
+            msg += f" (also in env{'s' if len(envs) > 2 else ''} {', '.join(map(str, envs[1:]))})"
+        return PlacementError(msg, env_ids=envs)
+
+    if not fallback:
+        before = f", and in {attempts - 1} fresh layouts before" if attempts > 1 else ""
+        raise jam_error(
+            "could not place object {j} (half size {h} m) without overlap in env {env} after "
+            f"{tries} tries{before}",
+            rows.tolist(),
+            bad.tolist(),
+        )
+    fb = bin_xy[rows][:, None, :] + fallback_layout(half_sizes, margin, wall_margin).to(bin_xy)[None]
+    clash = torch.zeros(len(rows), n, dtype=torch.bool, device=dev)
+    for o, oh in occupied:
+        gap = (fb - o[rows][:, None, :]).abs().amax(dim=-1)
+        clash |= gap < torch.tensor(half_sizes, device=dev) + oh + margin
+    if bool(clash.any()):
+        bad_rows = clash.any(dim=1)
+        raise jam_error(
+            "object {j} (half size {h} m) of the fallback layout overlaps an occupied spot in env {env}",
+            rows[bad_rows].tolist(),
+            clash[bad_rows].float().argmax(dim=1).tolist(),
+        )
+    xy[rows] = fb
+    fell[rows] = True
+    return Placement(xy, layouts, fell)
 
 
 def place_in_bin(
@@ -117,59 +320,30 @@ def place_in_bin(
     wall_margin: float = WALL_MARGIN,
     tries: int = 256,
     occupied=None,
+    env_idx=None,
 ) -> torch.Tensor:
-    """Sample non-overlapping, axis-aligned positions for square objects inside a bin.
+    """(b, n, 2) positions from one random layout (:func:`place_objects` with ``attempts=1``, no
+    fallback). Raises :class:`PlacementError` naming the env (``env_idx[row]``, or the row) if some env
+    has no valid spot for an object after ``tries`` candidates."""
+    return place_objects(
+        bin_xy, half_sizes, margin, wall_margin, tries, occupied, attempts=1, env_idx=env_idx, fallback=False
+    ).xy
 
-    ``bin_xy``: (b, 2) bin centres; ``half_sizes``: half edge of each object (also the footprint of
-    already ``occupied`` objects given as a list of ((b, 2) xy, half)). Each object keeps at least
-    ``wall_margin`` from the walls and ``margin`` from every other object. Returns (b, n, 2) positions. Raises
-    :class:`PlacementError` if some env has no valid spot after ``tries`` candidates.
-    """
-    b = bin_xy.shape[0]
-    placed: list[tuple[torch.Tensor, float]] = list(occupied or [])
-    out = []
-    for j, h in enumerate(half_sizes):
-        lim = BIN_INNER / 2 - h - wall_margin
-        if lim <= 0:
-            raise PlacementError(
-                f"object {j} (half size {h} m) does not fit in a {BIN_INNER} m bin with wall margin {wall_margin} m"
-            )
-        cand = (torch.rand(b, tries, 2) * 2 - 1) * lim + bin_xy[:, None, :]
-        ok = torch.ones(b, tries, dtype=torch.bool)
-        for xy, ph in placed:
-            gap = (cand - xy[:, None, :]).abs().amax(dim=-1)  # Chebyshev distance between square centres
-            ok &= gap >= h + ph + margin
-        if not ok.any(dim=1).all():
-            bad = int((~ok.any(dim=1)).nonzero()[0])
-            raise PlacementError(
-                f"could not place object {j} (half size {h} m) without overlap in env {bad} after {tries} tries"
-            )
-        first = ok.float().argmax(dim=1)
-        xy = cand[torch.arange(b), first]
-        placed.append((xy, h))
-        out.append(xy)
-    return torch.stack(out, dim=1)
+
+def place_with_retries(
+    bin_xy: torch.Tensor, half_sizes: list[float], *, env_idx=None, fallback: bool = False, **kwargs
+) -> torch.Tensor:
+    """(b, n, 2) positions from :func:`place_objects` with up to :data:`PLACEMENT_ATTEMPTS` layouts,
+    redrawing only the envs that jam; then :class:`PlacementError` naming the env, or with
+    ``fallback=True`` the fallback layout (use :func:`place_objects` to learn which envs got it)."""
+    return place_objects(bin_xy, half_sizes, env_idx=env_idx, fallback=fallback, **kwargs).xy
 
 
 # --------------------------------------------------------------------------- layouts that a gripper can work
-PLACEMENT_ATTEMPTS = 5
-"""Fresh layouts tried before :class:`~mv_maniskill.scene.PlacementError` is passed on."""
-
 FINGER_REACH = FINGER_TRAVEL + FINGER_SIZE[1]
 """Distance (m) from the tool centre to the outer face of an open finger, along the closing axis (y)."""
 FINGER_HALF_WIDTH = FINGER_SIZE[0] / 2
 """Half width (m) of a finger along x."""
-
-
-def place_with_retries(bin_xy: torch.Tensor, half_sizes: list[float], **kwargs) -> torch.Tensor:
-    """:func:`~mv_maniskill.scene.place_in_bin`, with up to ``PLACEMENT_ATTEMPTS`` fresh layouts when one jams."""
-    for attempt in range(PLACEMENT_ATTEMPTS):
-        try:
-            return place_in_bin(bin_xy, half_sizes, **kwargs)
-        except PlacementError as err:
-            if attempt == PLACEMENT_ATTEMPTS - 1:
-                raise PlacementError(f"{err} (and in {PLACEMENT_ATTEMPTS - 1} fresh layouts before)") from err
-    raise AssertionError("unreachable")
 
 
 def grasp_room(pos: torch.Tensor, half: float, safety: float = 0.004) -> torch.Tensor:

@@ -91,6 +91,8 @@ class MVBinEnv(BaseEnv):
         self.max_step = float(max_step)
         self._paper_gripper_closed = None
         self._terminate_cmd = None
+        self._placement_fallback = None
+        self.placement_fallbacks = None
         # enhanced determinism: an unseeded reset after a seeded one draws its episode seed from the
         # seeded main RNG, so reset(seed=s); reset() is reproducible (Gymnasium's contract)
         super().__init__(
@@ -208,6 +210,10 @@ class MVBinEnv(BaseEnv):
                 self._terminate_cmd = torch.zeros(self.num_envs, dtype=torch.bool)
             self._paper_gripper_closed[env_idx] = False
             self._terminate_cmd[env_idx] = False
+            if self._placement_fallback is None:
+                self._placement_fallback = torch.zeros(self.num_envs, dtype=torch.bool)
+                self.placement_fallbacks = torch.zeros(self.num_envs, dtype=torch.long)
+            self._placement_fallback[env_idx] = False
             if not self.gpu_sim_enabled:
                 for actor, colors in getattr(self, "_recolorable", []):
                     pick = torch.randint(len(colors), (self.num_envs,))
@@ -216,6 +222,49 @@ class MVBinEnv(BaseEnv):
 
     def _initialize_task(self, env_idx: torch.Tensor, options: dict) -> None:
         """Place the task's objects (runs under ``torch.device(self.device)``)."""
+
+    # ------------------------------------------------------------------ placement
+    placement_fallbacks: torch.Tensor | None
+    """(N,) long: fallback layouts each env has had since the env was made (also ``info["placement_fallbacks"]``)."""
+
+    def placement_draw(self, env_idx: torch.Tensor) -> sc.Draw | None:
+        """Where :meth:`place_blocks` takes its random numbers for envs ``env_idx``: ``None``, torch's
+        global generator (which ManiSkill seeds at each reset)."""
+        return None
+
+    def place_blocks(
+        self, bin_name: str, env_idx: torch.Tensor, half_sizes: list[float], **kwargs
+    ) -> torch.Tensor:
+        """(len(env_idx), n, 2) xy of square objects in bin ``bin_name`` of envs ``env_idx``
+        (:func:`~mv_maniskill.scene.place_objects`; ``kwargs``: margin, wall_margin, tries, occupied).
+
+        Never raises for a jam, since it runs inside every reset, the vector env's autoresets
+        included: only the envs that jam are drawn again, and one that still jams after
+        :data:`~mv_maniskill.scene.PLACEMENT_ATTEMPTS` layouts gets the fixed
+        :func:`~mv_maniskill.scene.fallback_layout`, counted in ``info["placement_fallback"]`` (this
+        episode) and ``info["placement_fallbacks"]`` (since the env was made).
+        """
+        res = sc.place_objects(
+            self.bin_xy(bin_name, env_idx),
+            half_sizes,
+            env_idx=env_idx,
+            fallback=True,
+            draw=self.placement_draw(env_idx),
+            **kwargs,
+        )
+        self._placement_fallback[env_idx] |= res.fallback
+        self.placement_fallbacks[env_idx] += res.fallback.long()
+        return res.xy
+
+    def get_info(self) -> dict:
+        """ManiSkill's info (elapsed steps and :meth:`evaluate`) with ``placement_fallback``, (N,) bool:
+        the episode's layout is the fallback one in some bin, and ``placement_fallbacks``, (N,) long: how
+        many fallback layouts each env has had."""
+        info = super().get_info()
+        if self._placement_fallback is not None:
+            info["placement_fallback"] = self._placement_fallback.clone()
+            info["placement_fallbacks"] = self.placement_fallbacks.clone()
+        return info
 
     # ------------------------------------------------------------------ helpers for tasks
     def bin_xy(self, name: str, env_idx: torch.Tensor) -> torch.Tensor:

@@ -8,7 +8,7 @@ from mani_skill.utils.structs.actor import Actor
 from mani_skill.utils.structs.pose import Pose
 
 from .. import scene as sc
-from ..scene import freest_block, place_with_retries
+from ..scene import freest_block
 from .base import MVBinEnv
 from .registry import register_task
 
@@ -91,7 +91,9 @@ class MVInsertionEnv(MVBinEnv):
     **Randomisation (every episode):**
 
     - three 5 cm blocks, blue or orange, at uniformly random non-overlapping positions in the right bin
-      (at least 1 cm apart, 3 cm from the walls), axis-aligned;
+      (at least 1 cm apart, 3 cm from the walls; an env whose layout jams is drawn again, that env
+      only, and after five jammed layouts it gets a fixed 2 x 2 grid over the bin instead,
+      ``info["placement_fallback"]``), axis-aligned;
     - the fixture at a uniformly random position in the left bin (at least 5 mm from the walls:
       ±8.6 cm in x, ±1.7 cm in y), always axis-aligned;
     - bin positions: uniform noise of ±0.025, ±0.05, ±0.05 m in x, y, z;
@@ -116,7 +118,7 @@ class MVInsertionEnv(MVBinEnv):
     def _initialize_task(self, env_idx: torch.Tensor, options: dict) -> None:
         b = len(env_idx)
         q = torch.tensor([1.0, 0, 0, 0]).expand(b, 4)
-        xy = place_with_retries(self.bin_xy("right", env_idx), [HALF] * NUM_BLOCKS)
+        xy = self.place_blocks("right", env_idx, [HALF] * NUM_BLOCKS)
         z = self.bin_floor_z("right", env_idx)[:, None] + HALF
         for k, actor in enumerate(self.blocks):
             actor.set_pose(Pose.create_from_pq(p=torch.cat([xy[:, k], z], dim=1), q=q))

@@ -5,7 +5,6 @@ from __future__ import annotations
 import torch
 from mani_skill.utils.structs.pose import Pose
 
-from ..scene import place_in_bin
 from .base import MVBinEnv
 from .registry import register_task
 
@@ -38,7 +37,7 @@ class MVStackLargeEnv(MVBinEnv):
     def _initialize_task(self, env_idx: torch.Tensor, options: dict) -> None:
         b = len(env_idx)
         for actor, bin_name in ((self.right_block, "right"), (self.left_block, "left")):
-            xy = place_in_bin(self.bin_xy(bin_name, env_idx), [HALF])[:, 0]
+            xy = self.place_blocks(bin_name, env_idx, [HALF])[:, 0]
             z = self.bin_floor_z(bin_name, env_idx)[:, None] + HALF
             actor.set_pose(
                 Pose.create_from_pq(p=torch.cat([xy, z], dim=1), q=torch.tensor([1.0, 0, 0, 0]).expand(b, 4))

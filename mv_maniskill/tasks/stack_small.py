@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from mani_skill.utils.structs.pose import Pose
 
-from ..scene import freest_block, place_in_bin, place_with_retries
+from ..scene import freest_block
 from .base import MVBinEnv
 from .registry import register_task
 
@@ -25,9 +25,10 @@ class MVStackSmallEnv(MVBinEnv):
     **Randomisation (every episode):**
 
     - six 3.8 cm blocks, blue or orange, at uniformly random non-overlapping positions in the right bin
-      (at least 5 mm apart, 3 cm from the walls; a layout that jams is drawn again, and
-      :class:`~mv_maniskill.scene.PlacementError` is raised after five jammed layouts); one 3.8 cm
-      block, blue or orange, at a uniformly random position in the left bin; blocks axis-aligned;
+      (at least 5 mm apart, 3 cm from the walls; an env whose layout jams is drawn again, that env
+      only, and after five jammed layouts it gets a fixed 3 x 2 grid over the bin instead,
+      ``info["placement_fallback"]``); one 3.8 cm block, blue or orange, at a uniformly random
+      position in the left bin; blocks axis-aligned;
     - bin positions: uniform noise of ±0.025, ±0.05, ±0.05 m in x, y, z;
     - each camera's position, look-at point and up vector: uniform noise of std ``camera_noise``.
 
@@ -53,10 +54,8 @@ class MVStackSmallEnv(MVBinEnv):
     def _initialize_task(self, env_idx: torch.Tensor, options: dict) -> None:
         b = len(env_idx)
         q = torch.tensor([1.0, 0, 0, 0]).expand(b, 4)
-        right_xy = place_with_retries(
-            self.bin_xy("right", env_idx), [HALF] * NUM_RIGHT, margin=PLACEMENT_MARGIN
-        )
-        left_xy = place_in_bin(self.bin_xy("left", env_idx), [HALF])
+        right_xy = self.place_blocks("right", env_idx, [HALF] * NUM_RIGHT, margin=PLACEMENT_MARGIN)
+        left_xy = self.place_blocks("left", env_idx, [HALF])
         for bin_name, xy, actors in (
             ("right", right_xy, self.right_blocks),
             ("left", left_xy, [self.left_block]),
