@@ -9,7 +9,7 @@ cannot localise the blocks at 64x64" from "the TD loss does not teach them to".
 
     python scripts/state_probe.py --rgb-dir runs/demos_stack_large_1k --state-dir runs/demos_state_1k
 
-Prints, every ``--eval-every`` steps, the RMSE (mm) of each 3-D position in the state (the last 15
+Prints, every ``--eval-every`` steps, the RMSE and the median error (mm) of each 3-D position in the state (the last 15
 numbers: for Stacking I the tool, right block, left block and both blocks relative to the tool) on
 held-out episodes and on as many training frames, beside the error of predicting the training mean.
 """
@@ -30,9 +30,12 @@ from mv_maniskill.data import EpisodeDir, atomic_write_bytes
 NAMES = {"MVStackLarge-v1": ["tcp", "right_block", "left_block", "right-tcp", "left-tcp"]}
 
 
-def per_position_mm(err: torch.Tensor) -> np.ndarray:
-    """RMSE (mm) of each of the last five 3-D positions of the state."""
-    return err[:, -15:].reshape(len(err), 5, 3).pow(2).sum(-1).mean(0).sqrt().numpy() * 1000
+def per_position_mm(err: torch.Tensor, median: bool = False) -> np.ndarray:
+    """RMSE (or median error norm) in mm of each of the last five 3-D positions of the state."""
+    norms = err[:, -15:].reshape(len(err), 5, 3).norm(dim=-1)
+    if median:
+        return norms.median(0).values.numpy() * 1000
+    return norms.pow(2).mean(0).sqrt().numpy() * 1000
 
 
 def main() -> None:
@@ -82,8 +85,12 @@ def main() -> None:
         pt.step()
         if step % args.eval_every == 0 or step == args.steps:
             rate = step / (time.perf_counter() - t0)
-            for label, rows in (("held-out", pt.test_rows), ("train", pt.train_probe)):
-                mm = per_position_mm(pt.errors(rows))
+            for label, rows, med in (
+                ("held-out", pt.test_rows, False),
+                ("held-out median", pt.test_rows, True),
+                ("train", pt.train_probe, False),
+            ):
+                mm = per_position_mm(pt.errors(rows), med)
                 print(f"{f'step {step} ({rate:.0f}/s) {label}':>30}", "  ".join(f"{v:11.1f}" for v in mm))
             print(flush=True)
             if args.save:
