@@ -84,23 +84,43 @@ def build_block(
     return b.build(name=name)
 
 
-def set_actor_color(actor: Actor, colors: torch.Tensor) -> None:
-    """Set the base colour of every render shape of ``actor`` per sub-scene (``colors``: (num_envs, 4)).
-
-    Used on the CPU backend, where each process holds one scene; on the GPU backend the colours are
-    fixed when the scene is built.
+def set_actor_color(actor: Actor, colors: torch.Tensor, env_idx=None) -> None:
+    """Set the base colour of every render shape of ``actor`` in the sub-scenes ``env_idx`` (default:
+    all), ``colors``: (len(env_idx), 4), one row per env. ``actor`` must hold one render body per
+    sub-scene (as :meth:`~mv_maniskill.tasks.base.MVBinEnv.build_blocks` builds it), since a shared
+    material would recolour every env at once.
     """
-    for obj, c in zip(actor._objs, colors.cpu().numpy()):
+    objs = actor._objs if env_idx is None else [actor._objs[int(i)] for i in env_idx]
+    for obj, c in zip(objs, colors.cpu().numpy(), strict=True):
         comp = obj.find_component_by_type(sapien.render.RenderBodyComponent)
         for shape in comp.render_shapes:
             for part in shape.parts if hasattr(shape, "parts") else [shape]:
                 part.material.base_color = c.tolist()
 
 
-def sample_bin_offsets(b: int, noise_scale: float = 1.0) -> torch.Tensor:
-    """(b, 3) uniform bin position noise within ±BIN_NOISE (call under the env's torch device)."""
+def rand_rows(generators, shape, device=None) -> torch.Tensor:
+    """(len(generators), *shape) uniform numbers in [0, 1): row ``i`` from ``generators[i]`` only (on
+    the generator's own device, so a CPU generator gives the same numbers whatever the env's device),
+    then moved to ``device``. A row does not depend on the other rows, nor on how many there are."""
+    shape = tuple(shape)
+    rows = [torch.rand(shape, generator=g, device=g.device) for g in generators]
+    out = torch.stack(rows) if rows else torch.zeros((0, *shape))
+    return out if device is None else out.to(device)
+
+
+def sample_bin_offsets(b: int, noise_scale: float = 1.0, generators=None) -> torch.Tensor:
+    """(b, 3) uniform bin position noise within ±BIN_NOISE (call under the env's torch device): from
+    torch's global generator, or with ``generators`` (b of them) row ``i`` from ``generators[i]``."""
     half = torch.tensor(BIN_NOISE) * noise_scale
-    return (torch.rand(b, 3) * 2 - 1) * half
+    u = torch.rand(b, 3) if generators is None else rand_rows(_check_rows(generators, b), (3,), half.device)
+    return (u * 2 - 1) * half
+
+
+def _check_rows(generators, b: int):
+    generators = list(generators)
+    if len(generators) != b:
+        raise ValueError(f"{len(generators)} generators for a batch of {b}")
+    return generators
 
 
 # --------------------------------------------------------------------------- placement
@@ -130,15 +150,11 @@ def global_draw(rows: torch.Tensor, tries: int) -> torch.Tensor:
 
 def per_row_draw(generators) -> Draw:
     """:data:`Draw` that takes row ``i``'s numbers from ``generators[i]`` only, so a row's layout does
-    not depend on the other rows of the batch (nor on how many there are)."""
+    not depend on the other rows of the batch (nor on how many there are). The numbers are drawn on
+    each generator's device and moved to ``rows``' device."""
 
     def draw(rows: torch.Tensor, tries: int) -> torch.Tensor:
-        return torch.stack(
-            [
-                torch.rand(tries, 2, generator=generators[r], device=generators[r].device)
-                for r in rows.tolist()
-            ]
-        )
+        return rand_rows([generators[r] for r in rows.tolist()], (tries, 2), rows.device)
 
     return draw
 
@@ -391,10 +407,15 @@ UNIFORM_HALF_WIDTH_PER_STD = math.sqrt(3.0)
 """A uniform distribution U(-a, a) has standard deviation a / sqrt(3)."""
 
 
-def camera_param_noise(b: int, n_cams: int, std: float) -> torch.Tensor:
-    """(b, n_cams, 9) uniform noise of standard deviation ``std`` for eye, target and up of each camera."""
+def camera_param_noise(b: int, n_cams: int, std: float, generators=None) -> torch.Tensor:
+    """(b, n_cams, 9) uniform noise of standard deviation ``std`` for eye, target and up of each camera:
+    from torch's global generator, or with ``generators`` (b of them) row ``i`` from ``generators[i]``."""
     a = std * UNIFORM_HALF_WIDTH_PER_STD
-    return (torch.rand(b, n_cams, 9) * 2 - 1) * a
+    if generators is None:
+        u = torch.rand(b, n_cams, 9)
+    else:
+        u = rand_rows(_check_rows(generators, b), (n_cams, 9), torch.get_default_device())
+    return (u * 2 - 1) * a
 
 
 def look_at_pose(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor) -> Pose:

@@ -28,6 +28,28 @@ from ..robots.kuka import KukaIiwa14Gripper
 VISUAL_OBS_MODES = ("rgb+depth", "rgbd", "rgb")
 
 
+def episode_draws(rngs, color_counts) -> tuple[np.ndarray, list[torch.Generator]]:
+    """Each env's own random numbers for one episode, from its per-env numpy RNG (``rngs[i]``, e.g.
+    ManiSkill's ``_batched_episode_rng[env]``, seeded from that env's episode seed at each reset).
+
+    Returns ``(colors, generators)``: ``colors`` (len(rngs), K) int, the colour index of each of the K
+    recolourable blocks (``color_counts[k]`` colours for block ``k``), drawn first and in build order
+    so that the first episode after a (re)build shows the colours the blocks were built with; and one
+    CPU ``torch.Generator`` per env, seeded by the next draw of its RNG, which the episode's bin noise,
+    camera noise, layout and task draws take from (:func:`~mv_maniskill.scene.rand_rows`,
+    :func:`~mv_maniskill.scene.per_row_draw`). Env ``i``'s numbers depend on ``rngs[i]`` alone: the
+    same episode seed gives the same scene at any batch size and position, on either backend (CPU
+    generators, so the GPU's own generator never enters).
+    """
+    colors = np.zeros((len(rngs), len(color_counts)), dtype=np.int64)
+    generators = []
+    for i, rng in enumerate(rngs):
+        for k, n in enumerate(color_counts):
+            colors[i, k] = rng.randint(n)
+        generators.append(torch.Generator(device="cpu").manual_seed(int(rng.randint(2**31))))
+    return colors, generators
+
+
 class MVBinEnv(BaseEnv):
     """Kuka-like arm, two bins, three uncalibrated cameras (see the package README for the layout).
 
@@ -93,6 +115,8 @@ class MVBinEnv(BaseEnv):
         self._terminate_cmd = None
         self._placement_fallback = None
         self.placement_fallbacks = None
+        self._episode_generators = None
+        self.block_color_idx = None
         # enhanced determinism: an unseeded reset after a seeded one draws its episode seed from the
         # seeded main RNG, so reset(seed=s); reset() is reproducible (Gymnasium's contract)
         super().__init__(
@@ -163,11 +187,13 @@ class MVBinEnv(BaseEnv):
         """Build the task's own objects."""
 
     def build_blocks(self, prefix: str, count: int, half: float, colors=sc.BLOCK_COLORS) -> list[Actor]:
-        """``count`` cubes whose colour is drawn from ``colors`` per sub-scene (and per episode on CPU)."""
+        """``count`` cubes whose colour is drawn from ``colors`` per sub-scene, and again each episode
+        (:func:`episode_draws`). One actor per sub-scene, merged, so that each env has its own material."""
         blocks = []
         for k in range(count):
             parts = []
             for i in range(self.num_envs):
+                # the same draws, in the same order, as the first episode's in episode_draws
                 c = colors[int(self._batched_episode_rng[i].randint(len(colors)))]
                 parts.append(sc.build_block(self.scene, f"{prefix}{k}-{i}", half, c, index=k, scene_idxs=[i]))
             blocks.append(Actor.merge(parts, name=f"{prefix}{k}"))
@@ -187,24 +213,44 @@ class MVBinEnv(BaseEnv):
             qpos = torch.tensor(self.agent.keyframes["home"].qpos, dtype=torch.float32)
             self.agent.robot.set_qpos(qpos.expand(b, -1))
             self.agent.robot.set_pose(Pose.create_from_pq(p=torch.zeros(b, 3)))
+            # every random number of the episode comes from the env's own generator (episode_draws):
+            # not from torch's global RNG, which ManiSkill seeds from env 0's episode seed alone
+            recolorable = getattr(self, "_recolorable", [])
+            rngs = [self._batched_episode_rng[i] for i in env_idx.tolist()]
+            picks, gens = episode_draws(rngs, [len(c) for _, c in recolorable])
+            if self._episode_generators is None:
+                self._episode_generators = [None] * self.num_envs
+            for i, g in zip(env_idx.tolist(), gens):
+                self._episode_generators[i] = g
             # bins: uniform position noise per env
             if not hasattr(self, "bin_poses"):
                 self.bin_poses = {n: torch.zeros(self.num_envs, 3) for n in self.bins}
             for name, actor in self.bins.items():
-                p = torch.tensor(sc.BIN_CENTERS[name]) + sc.sample_bin_offsets(b, self.bin_noise)
+                p = torch.tensor(sc.BIN_CENTERS[name]) + sc.sample_bin_offsets(b, self.bin_noise, gens)
                 self.bin_poses[name][env_idx] = p
                 actor.set_pose(Pose.create_from_pq(p=p))
             # cameras: uniform noise (std camera_noise) on eye, target and up
             if not hasattr(self, "camera_params"):
                 self.camera_params = self._nominal_cameras.expand(self.num_envs, -1, -1).clone()
             params = self._nominal_cameras[None] + sc.camera_param_noise(
-                b, len(self.cameras), self.camera_noise
+                b, len(self.cameras), self.camera_noise, gens
             )
             self.camera_params[env_idx] = params
             for k, name in enumerate(self.cameras):
                 self.camera_mounts[name].set_pose(
                     sc.look_at_pose(params[:, k, 0:3], params[:, k, 3:6], params[:, k, 6:9])
                 )
+            # block colours, per env and per episode. On the GPU backend this writes the same per-env
+            # render materials as on the CPU (each env's block is its own actor); that the batched
+            # renderer of ManiSkill 3.0.1 / SAPIEN shows a material changed after the scene was built
+            # has not been checked on a GPU yet (scripts/gpu_smoke.py's colour check will tell). If it
+            # does not, the GPU shows the first episode's colours (the build-time draw, which equals it)
+            # for good, while block_color_idx still holds the drawn ones.
+            if self.block_color_idx is None or self.block_color_idx.shape[1] != len(recolorable):
+                self.block_color_idx = torch.zeros(self.num_envs, len(recolorable), dtype=torch.long)
+            self.block_color_idx[env_idx] = torch.as_tensor(picks, device=self.device)
+            for k, (actor, colors) in enumerate(recolorable):
+                sc.set_actor_color(actor, torch.tensor(colors)[torch.as_tensor(picks[:, k])], env_idx)
             if self._paper_gripper_closed is None:
                 self._paper_gripper_closed = torch.zeros(self.num_envs, dtype=torch.bool)
                 self._terminate_cmd = torch.zeros(self.num_envs, dtype=torch.bool)
@@ -214,10 +260,6 @@ class MVBinEnv(BaseEnv):
                 self._placement_fallback = torch.zeros(self.num_envs, dtype=torch.bool)
                 self.placement_fallbacks = torch.zeros(self.num_envs, dtype=torch.long)
             self._placement_fallback[env_idx] = False
-            if not self.gpu_sim_enabled:
-                for actor, colors in getattr(self, "_recolorable", []):
-                    pick = torch.randint(len(colors), (self.num_envs,))
-                    sc.set_actor_color(actor, torch.tensor(colors)[pick])
             self._initialize_task(env_idx, options)
 
     def _initialize_task(self, env_idx: torch.Tensor, options: dict) -> None:
@@ -227,10 +269,24 @@ class MVBinEnv(BaseEnv):
     placement_fallbacks: torch.Tensor | None
     """(N,) long: fallback layouts each env has had since the env was made (also ``info["placement_fallbacks"]``)."""
 
+    block_color_idx: torch.Tensor | None
+    """(N, K) long: this episode's colour index of each recolourable block (build order), per env."""
+
+    def episode_generators(self, env_idx: torch.Tensor) -> list[torch.Generator]:
+        """This episode's generator of each env in ``env_idx`` (:func:`episode_draws`), in that order;
+        valid inside ``_initialize_episode`` / ``_initialize_task`` for the envs being reset."""
+        return [self._episode_generators[i] for i in env_idx.tolist()]
+
+    def episode_rand(self, env_idx: torch.Tensor, *shape: int) -> torch.Tensor:
+        """(len(env_idx), *shape) uniform numbers in [0, 1) on the env's device, row ``i`` from env
+        ``env_idx[i]``'s own generator: for a task's own episode draws."""
+        return sc.rand_rows(self.episode_generators(env_idx), shape, self.device)
+
     def placement_draw(self, env_idx: torch.Tensor) -> sc.Draw | None:
-        """Where :meth:`place_blocks` takes its random numbers for envs ``env_idx``: ``None``, torch's
-        global generator (which ManiSkill seeds at each reset)."""
-        return None
+        """Where :meth:`place_blocks` takes its random numbers for envs ``env_idx``: each env's own
+        episode generator (:func:`~mv_maniskill.scene.per_row_draw`), so an env's layout depends on
+        its episode seed only."""
+        return sc.per_row_draw(self.episode_generators(env_idx))
 
     def place_blocks(
         self, bin_name: str, env_idx: torch.Tensor, half_sizes: list[float], **kwargs

@@ -126,7 +126,7 @@ class MVInsertionEnv(MVBinEnv):
         self.oracle_block[env_idx] = freest_block(pos, HALF)
         lim = torch.tensor(FIXTURE_HALF)
         lim = sc.BIN_INNER / 2 - lim - FIXTURE_WALL_GAP
-        fxy = self.bin_xy("left", env_idx) + (torch.rand(b, 2) * 2 - 1) * lim
+        fxy = self.bin_xy("left", env_idx) + (self.episode_rand(env_idx, 2) * 2 - 1) * lim
         fz = self.bin_floor_z("left", env_idx)[:, None]
         self.fixture.set_pose(Pose.create_from_pq(p=torch.cat([fxy, fz], dim=1), q=q))
         self.fixture.set_linear_velocity(torch.zeros(b, 3))
