@@ -3,6 +3,8 @@ extended holds exactly what one uninterrupted run would (state observations: fas
 
 from __future__ import annotations
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -51,3 +53,18 @@ def test_reconfigured_env_matches_a_fresh_one():
     finally:
         fresh.close()
     assert _same(long[2], ep.to_arrays())
+
+
+def test_a_folder_from_before_fresh_scenes_is_read_but_not_extended(tmp_path, capsys):
+    out = tmp_path / "old"
+    _collect(out, 1, "MVStackLarge-v1")
+    meta = json.loads((out / "meta.json").read_text())
+    del meta["fresh_scene_per_episode"]  # as mv-collect wrote folders before the fix
+    (out / "meta.json").write_text(json.dumps(meta))
+    before = EpisodeDir(out).read(0)
+    _collect(out, 1, "MVStackLarge-v1")  # complete: nothing to do, accepted (scripts/main.sh re-runs)
+    assert _same(EpisodeDir(out).read(0), before)
+    argv = ["--task", "MVStackLarge-v1", "--out", str(out), "--episodes", "2", "--state", "--no-progress"]
+    assert collect.main(argv) == 2
+    assert "collect into a new folder" in capsys.readouterr().err
+    assert EpisodeDir(out).indices() == [0]

@@ -106,7 +106,18 @@ def collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None =
     validate(cfg)
     policy = make_policy(cfg.task, cfg.policy, 1, noise=cfg.noise, seed=cfg.seed)
     spec_steps = gym.spec(cfg.task).max_episode_steps
-    folder = EpisodeDir(cfg.out, folder_meta(cfg, policy, spec_steps))
+    meta = folder_meta(cfg, policy, spec_steps)
+    old = Path(cfg.out) / "meta.json"
+    if old.exists() and "fresh_scene_per_episode" not in json.loads(old.read_text()):
+        # written before scenes were rebuilt per episode: complete, it is read as it is; extended, it
+        # would mix episodes that depend on their predecessors with ones that do not
+        if len(EpisodeDir(cfg.out).indices()) < cfg.episodes:
+            raise ValueError(
+                f"{cfg.out} was collected before episodes were made independent of each other "
+                "(no fresh_scene_per_episode in its meta.json); collect into a new folder"
+            )
+        del meta["fresh_scene_per_episode"]
+    folder = EpisodeDir(cfg.out, meta)
     have = set(folder.indices())
     todo = [i for i in range(cfg.episodes) if i not in have]
     summary = dict(written=0, successes=0, held=len(have), out=str(cfg.out))
