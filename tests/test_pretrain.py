@@ -120,6 +120,8 @@ def test_mv_train_pretrains_then_freezes_the_encoder(paired_demos, tmp_path, cap
     assert train_main(args + ["--pretrain-updates", "10"]) == 2
     assert "--pretrain-state-dir" in capsys.readouterr().err
     full = args + ["--pretrain-updates", "10", "--pretrain-state-dir", str(paired_demos / "state")]
+    assert train_main([*full, "--encoder", "sv_rgbd"]) == 2
+    assert "needs depth" in capsys.readouterr().err
     assert train_main(full + ["--freeze-encoder"]) == 0
     ck = torch.load(tmp_path / "r" / "checkpoint.pt", weights_only=False)
     assert ck["pretrained"] is True and ck["learner"]["updates"] >= 5

@@ -208,6 +208,8 @@ class TrainConfig:
                 raise UsageError(
                     "pretrain_updates trains an image encoder on a simulated task's state labels"
                 )
+            if self.uses_depth:
+                raise UsageError(f"pretrain_updates feeds RGB only; {self.encoder} needs depth as well")
             if self.demo_dir is None or self.pretrain_state_dir is None:
                 raise UsageError(
                     "pretrain_updates needs --demo-dir (images) and --pretrain-state-dir (the same episodes "
