@@ -146,9 +146,10 @@ class EpisodeDir:
         idx = self.indices()
         return self.write((idx[-1] + 1) if idx else 0, ep)
 
-    def read(self, i: int) -> dict[str, np.ndarray]:
+    def read(self, i: int, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+        """Episode ``i``'s arrays (only ``keys``, if given: the others are never decompressed)."""
         with np.load(self.path(i)) as z:
-            return {k: z[k] for k in z.files}
+            return {k: z[k] for k in z.files if keys is None or k in keys}
 
     def __iter__(self):
         for i in self.indices():

@@ -56,7 +56,7 @@ def paired_states(images: EpisodeDir, states: EpisodeDir) -> list[np.ndarray]:
         )
     out = []
     for i in a_idx:
-        a, b = images.read(i), states.read(i)
+        a, b = images.read(i, ("seed", "action")), states.read(i)  # the images are not needed here
         if int(a["seed"]) != int(b["seed"]) or a["action"].shape != b["action"].shape:
             raise ValueError(
                 f"episode {i} differs between {images.root} (seed {int(a['seed'])}, {len(a['action'])} steps) "

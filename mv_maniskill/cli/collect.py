@@ -107,11 +107,10 @@ def collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None =
     policy = make_policy(cfg.task, cfg.policy, 1, noise=cfg.noise, seed=cfg.seed)
     spec_steps = gym.spec(cfg.task).max_episode_steps
     meta = folder_meta(cfg, policy, spec_steps)
-    old = Path(cfg.out) / "meta.json"
-    if old.exists() and "fresh_scene_per_episode" not in json.loads(old.read_text()):
+    if (Path(cfg.out) / "meta.json").exists() and "fresh_scene_per_episode" not in EpisodeDir(cfg.out).meta:
         # written before scenes were rebuilt per episode: complete, it is read as it is; extended, it
         # would mix episodes that depend on their predecessors with ones that do not
-        if len(EpisodeDir(cfg.out).indices()) < cfg.episodes:
+        if not set(range(cfg.episodes)) <= set(EpisodeDir(cfg.out).indices()):
             raise ValueError(
                 f"{cfg.out} was collected before episodes were made independent of each other "
                 "(no fresh_scene_per_episode in its meta.json); collect into a new folder"
