@@ -43,6 +43,40 @@ def cube_corners(centre: np.ndarray, half: float) -> np.ndarray:
     return centre + half * np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)])
 
 
+def camera_matrices(env) -> tuple[np.ndarray, np.ndarray]:
+    """Intrinsics (V, 3, 3) and world-to-camera extrinsics (V, 3, 4) of the cameras of one reset env
+    (sub-scene 0), in the env's camera order."""
+    u = env.unwrapped
+    ks, es = [], []
+    for name in u.cameras:
+        cam = u._sensors[name].camera
+        ks.append(cam.get_intrinsic_matrix()[0].cpu().numpy())
+        es.append(cam.get_extrinsic_matrix()[0].cpu().numpy()[:3])
+    return np.stack(ks), np.stack(es)
+
+
+@torch.no_grad()
+def episode_cameras(task: str, seeds, cameras, resolution: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The cameras of the episodes that reset ``task`` with ``seeds``: intrinsics (N, V, 3, 3),
+    extrinsics (N, V, 3, 4), and the state observation right after each reset (N, D), so a caller
+    can check that the scene is the one it recorded. No image is rendered (about 4 ms per seed): a
+    seed fixes its episode's camera noise, whatever ran before it (per-env episode RNG)."""
+    import gymnasium as gym
+
+    env = gym.make(task, obs_mode="state", cameras=tuple(cameras), resolution=resolution)
+    try:
+        ks, es, first = [], [], []
+        for s in seeds:
+            obs, _ = env.reset(seed=int(s))
+            k, e = camera_matrices(env)
+            ks.append(k)
+            es.append(e)
+            first.append(np.asarray(obs, np.float32).reshape(-1))
+    finally:
+        env.close()
+    return np.stack(ks), np.stack(es), np.stack(first)
+
+
 def framing(env, blocks: list | None = None, half: float | None = None) -> dict[str, dict[str, object]]:
     """Per camera of one reset env (CPU, one sub-scene): ``bins_span`` (fraction of the image side)
     and ``block_px`` (list, one entry per block of ``blocks``, default the task's ``blocks``)."""
@@ -51,10 +85,7 @@ def framing(env, blocks: list | None = None, half: float | None = None) -> dict[
     half = half if half is not None else getattr(u, "block_half", 0.025)
     bins = np.concatenate([bin_corners(u.bin_poses[n][0].cpu().numpy()) for n in u.bins])
     out = {}
-    for name in u.cameras:
-        cam = u._sensors[name].camera
-        k = cam.get_intrinsic_matrix()[0].cpu().numpy()
-        e = cam.get_extrinsic_matrix()[0].cpu().numpy()
+    for name, k, e in zip(u.cameras, *camera_matrices(env)):
         side = float(u.resolution)
         p = np.clip(project(k, e, bins), 0, side)
         span = max(np.ptp(p[:, 0]), np.ptp(p[:, 1])) / side

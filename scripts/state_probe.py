@@ -24,7 +24,7 @@ import torch
 
 from mv_maniskill.agents.encoders import ENCODERS, PRIVILEGED_ENCODERS, make_encoder
 from mv_maniskill.agents.networks import TOWERS, bf16_supported
-from mv_maniskill.agents.pretrain import StatePretrainer, paired_states
+from mv_maniskill.agents.pretrain import StatePretrainer, paired_keypoints, paired_states
 from mv_maniskill.data import EpisodeDir, atomic_write_bytes
 
 NAMES = {"MVStackLarge-v1": ["tcp", "right_block", "left_block", "right-tcp", "left-tcp"]}
@@ -54,6 +54,15 @@ def main() -> None:
     p.add_argument("--eval-every", type=int, default=500)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--keypoints",
+        type=float,
+        default=0.0,
+        help="weight of per-view 2-D keypoint supervision (0: none); prints each view's median pixel error",
+    )
+    p.add_argument(
+        "--constant-lr", action="store_true", help="no cosine annealing of the learning rate over --steps"
+    )
     p.add_argument("--save", default=None, help="write the trained encoder's state_dict here (torch.save)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
@@ -65,11 +74,28 @@ def main() -> None:
         states = paired_states(rgb, state)[: args.episodes]
     except ValueError as e:
         raise SystemExit(f"error: {e}") from None
+    keypoints = None
+    if args.keypoints > 0:
+        try:
+            keypoints = paired_keypoints(rgb, states)
+        except ValueError as e:
+            raise SystemExit(f"error: {e}") from None
     frames = [rgb.read(i)["rgb"] for i in rgb.indices()[: len(states)]]
     task = rgb.meta["task"]
     enc = make_encoder(args.encoder, frames[0].shape[1], frames[0].shape[2], args.embed_dim, tower=args.tower)
     pt = StatePretrainer(
-        enc, frames, states, args.batch_size, args.lr, args.shift, precision, args.seed, heldout=0.1
+        enc,
+        frames,
+        states,
+        args.batch_size,
+        args.lr,
+        args.shift,
+        precision,
+        args.seed,
+        heldout=0.1,
+        keypoints=keypoints,
+        keypoint_weight=args.keypoints,
+        total_steps=None if args.constant_lr else args.steps,
     )
     del frames
     names = NAMES.get(task, [f"pos{k}" for k in range(5)])
@@ -92,6 +118,16 @@ def main() -> None:
             ):
                 mm = per_position_mm(pt.errors(rows), med)
                 print(f"{f'step {step} ({rate:.0f}/s) {label}':>30}", "  ".join(f"{v:11.1f}" for v in mm))
+            if keypoints is not None:
+                px = pt.keypoint_errors(pt.test_rows)  # (N, V, P)
+                med = [
+                    [float(px[:, v, q].nanmedian()) for q in range(px.shape[2])] for v in range(px.shape[1])
+                ]
+                cams = rgb.meta["cameras"]
+                print(
+                    f"{'keypoint median px, held-out':>30}",
+                    "  ".join(f"{c}: " + "/".join(f"{m:.2f}" for m in row) for c, row in zip(cams, med)),
+                )
             print(flush=True)
             if args.save:
                 atomic_write_bytes(args.save, lambda f: torch.save(enc.state_dict(), f))

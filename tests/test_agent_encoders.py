@@ -112,6 +112,24 @@ def test_spatial_softmax_keypoints_are_the_hot_pixels_coordinates():
     torch.testing.assert_close(kp[1, 1], torch.zeros(2), atol=1e-6, rtol=0)  # a flat map: the centre
 
 
+@pytest.mark.parametrize("name", IMAGE_ENCODERS)
+def test_view_embeddings_are_what_the_encoder_fuses(name):
+    v = 1 if name in SINGLE_VIEW_ENCODERS else 3
+    torch.manual_seed(0)
+    enc = make_encoder(name, v, RES, embed_dim=8, channels=4).eval()
+    obs = obs_batch(4, v, enc.uses_depth)
+    if enc.uses_depth:  # sv_rgbd fuses RGB and depth in one layer: no per-view RGB embedding
+        with pytest.raises(ValueError, match="no per-view RGB towers"):
+            enc.view_embeddings(obs["rgb"])
+        return
+    views = enc.view_embeddings(obs["rgb"])
+    assert views.shape == (4, v, 8)
+    emb, w = enc(obs["rgb"], None)
+    # fused encoders average their views' embeddings; mv_qagg keeps one head per view
+    fused = views if enc.num_heads_per_view else views.mean(1, keepdim=True)
+    torch.testing.assert_close(emb.float(), fused, atol=1e-5, rtol=1e-5)
+
+
 def test_empty_mask_and_unknown_names_raise():
     with pytest.raises(ValueError, match="unknown tower 'resnet'; valid towers are strided, spatial_softmax"):
         build_qnetwork("mv_towers", 3, RES, tower="resnet")

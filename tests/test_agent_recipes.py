@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from mv_maniskill.agents import build_qnetwork
-from mv_maniskill.agents.augment import random_shift
+from mv_maniskill.agents.augment import random_shift, shift_with_offsets
 from mv_maniskill.agents.learner import Learner, LearnerConfig
 from mv_maniskill.agents.replay import EpisodeReplay
 from mv_maniskill.agents.targets import nstep_returns, returns_to_go, td_targets
@@ -129,6 +129,24 @@ def test_random_shift_identity_shapes_and_offsets():
                     if ok_rgb and ok_depth:
                         found.append((dy, dx))
             assert found, f"sample {b} view {v} is no shift of its input"
+
+
+def test_shift_offsets_say_where_a_pixel_went():
+    # one hot pixel per (sample, view) at a known place, away from the edges; the returned offset
+    # must say where it went: (x, y) -> (x - offset[1], y - offset[0])
+    g = torch.Generator().manual_seed(1)
+    img = torch.zeros(6, 3, 12, 12, 1, dtype=torch.uint8)
+    where = torch.randint(4, 8, (6, 3, 2), generator=g)  # (x, y) in 4..7
+    for b in range(6):
+        for v in range(3):
+            img[b, v, where[b, v, 1], where[b, v, 0]] = 255
+    (out,), off = shift_with_offsets([img], 3, g)
+    assert off.shape == (2, 6, 3) and int(off.abs().max()) <= 3
+    for b in range(6):
+        for v in range(3):
+            y, x = (out[b, v, ..., 0] == 255).nonzero()[0].tolist()
+            assert (x, y) == (int(where[b, v, 0] - off[1, b, v]), int(where[b, v, 1] - off[0, b, v]))
+    assert shift_with_offsets([img], 0, g) == ([img], None)
 
 
 def test_conservative_term_pushes_random_actions_down_and_layer_norm_is_there():

@@ -8,7 +8,13 @@ import pytest
 import torch
 
 from mv_maniskill.agents.encoders import make_encoder
-from mv_maniskill.agents.pretrain import StatePretrainer, paired_states
+from mv_maniskill.agents.pretrain import (
+    KEYPOINT_SCALE,
+    StatePretrainer,
+    paired_keypoints,
+    paired_states,
+    state_positions,
+)
 from mv_maniskill.cli import collect
 from mv_maniskill.cli.train import main as train_main
 from mv_maniskill.data import EpisodeDir
@@ -46,6 +52,33 @@ def test_pretraining_regresses_a_position_that_the_images_show():
     assert res.steps == 400
     assert res.heldout_rmse < 0.4 * floor  # within 2 px of a square it never saw at that place and time
     assert res.heldout_rmse < 0.5 * before
+
+
+def test_keypoint_supervision_finds_the_square_in_shifted_images():
+    # the label moves with the random shift of its image: with the label left where it was, a tower
+    # could not do better than the shift's spread (+-3 px, 2.0 px RMS per axis)
+    torch.manual_seed(0)
+    frames, states = square_episodes(60, res=24)
+    # (x, y) of the square's centre pixel, as image coordinates (pixel i spans [i, i+1))
+    kps = [(s[:, None, None, :] * 100 + 0.5) / 24 * KEYPOINT_SCALE for s in states]
+    enc = make_encoder("mv_towers", 1, 24, embed_dim=32, channels=16)
+    pt = StatePretrainer(
+        enc, frames, states, batch_size=32, lr=3e-3, augment_pad=3, seed=0, heldout=0.2, keypoints=kps
+    )
+    before = float(pt.keypoint_errors(pt.test_rows).nanmedian())
+    assert before > 3.0  # the mean predictor: uniform positions on 2..21 px in x and y
+    for _ in range(500):
+        pt.step()
+    res = pt.result()
+    assert res.heldout_keypoint_px is not None and res.heldout_keypoint_px < 1.5, res.heldout_keypoint_px
+
+
+def test_state_positions_reads_the_task_layout():
+    # Stacking I: gripper, tool, right block, left block, two offsets from the tool (16 numbers)
+    st = np.arange(16, dtype=np.float32)[None]
+    np.testing.assert_array_equal(state_positions(st)[0], np.arange(1, 10).reshape(3, 3))
+    with pytest.raises(ValueError, match="not \\[gripper, P positions"):
+        state_positions(np.zeros((1, 15), np.float32))
 
 
 def _write(folder, task, obs_mode, eps):
@@ -106,6 +139,32 @@ def test_state_and_image_recordings_of_one_seed_are_the_same_episodes(paired_dem
     assert all(np.isfinite(s).all() and s.shape[1] == 16 for s in states)
 
 
+def test_keypoint_labels_lie_on_the_blocks_in_every_view(paired_demos, tmp_path):
+    # at 64 px a 5 cm block spans several pixels in every view (see test_framing): the labelled pixel
+    # of each block at the first frame shows its colour (blue or orange), not the tan bins or the grey floor
+    common = ["--task", TASK, "--episodes", "1", "--seed", "3", "--policy", "demo", "--no-progress"]
+    assert collect.main([*common, "--out", str(tmp_path / "rgb"), "--no-depth"]) == 0
+    rgb = EpisodeDir(tmp_path / "rgb")
+    states = paired_states(rgb, EpisodeDir(paired_demos / "state"))[:1]
+    (kp,) = paired_keypoints(rgb, states)
+    img = rgb.read(0)["rgb"][0].astype(int)  # (V, 64, 64, 3)
+    assert kp.shape == (len(states[0]), 3, 3, 2)
+    # right block and left block (0 is the tool) in each view; in this episode the right camera sees
+    # the left block's centre behind the left bin's front wall (its top edge shows above it)
+    for v, block in ((0, 1), (0, 2), (1, 1), (1, 2), (2, 1)):
+        x, y = (kp[0, v, block] / KEYPOINT_SCALE * 64).astype(int)
+        r, g, b = img[v, y, x]
+        blue, orange = b - r > 50, r - b > 110  # the bins: r - b about 60; the floor: grey
+        assert blue or orange, (v, block, (r, g, b))
+    x, y = (kp[0, 2, 2] / KEYPOINT_SCALE * 64).astype(int)
+    assert not (img[2, y, x, 2] - img[2, y, x, 0] > 50)  # hidden: the wall's colour
+    # a state that is not what its seed's reset gives is refused
+    moved = [states[0].copy()]
+    moved[0][0, 4] += 0.05
+    with pytest.raises(ValueError, match="another scene than the one recorded"):
+        paired_keypoints(rgb, moved)
+
+
 def test_mv_train_pretrains_then_freezes_the_encoder(paired_demos, tmp_path, capsys):
     args = [
         "--task", TASK, "--encoder", "mv_towers", "--resolution", "16", "--num-envs", "1",
@@ -133,3 +192,37 @@ def test_mv_train_pretrains_then_freezes_the_encoder(paired_demos, tmp_path, cap
     assert any(not torch.equal(q[k], t1[k]) for k in head)
     rows = (tmp_path / "r" / "metrics.csv").read_text().splitlines()
     assert any(",pretrain/heldout_rmse_m," in r for r in rows)
+
+
+def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demos, tmp_path, capsys):
+    from mv_maniskill.cli.evaluate import main as eval_main
+
+    args = [
+        "--task", TASK, "--encoder", "mv_towers", "--resolution", "16", "--num-envs", "1",
+        "--embed-dim", "16", "--channels", "8", "--eval-episodes", "1", "--no-progress",
+        "--learner.batch-size", "8", "--learning-starts", "8", "--cem.num-samples", "8",
+        "--cem.num-elites", "2", "--act-cem-samples", "8", "--no-tensorboard",
+        "--demo-dir", str(paired_demos / "rgb"), "--output-dir", str(tmp_path), "--run-name", "ro",
+        "--offline-updates", "5", "--total-env-steps", "1",
+    ]  # fmt: skip
+    assert train_main(args + ["--state-readout"]) == 2
+    assert "state_readout reads a pretrained estimate" in capsys.readouterr().err
+    full = args + ["--pretrain-updates", "10", "--pretrain-state-dir", str(paired_demos / "state")]
+    assert train_main([*full, "--state-readout", "--encoder", "mv_qagg"]) == 2
+    assert "needs a fused encoder" in capsys.readouterr().err
+    assert train_main([*full, "--state-readout", "--pretrain-keypoints", "1.0", "--freeze-encoder"]) == 0
+    ck = torch.load(tmp_path / "ro" / "checkpoint.pt", weights_only=False)
+    q, t1 = ck["learner"]["q"], ck["learner"]["target1"]
+    # the read-out estimates the 16 numbers of Stacking I's state; towers and read-out stayed as
+    # pretrained, the MLP above the estimate and the Q-head learned
+    assert q["encoder.readout.linear.weight"].shape == (16, 16)
+    fixed = [k for k in q if k.startswith(("encoder.image_encoder.", "encoder.readout."))]
+    assert fixed and all(torch.equal(q[k], t1[k]) for k in fixed)
+    assert any(not torch.equal(q[k], t1[k]) for k in q if k.startswith("encoder.mlp."))
+    rows = (tmp_path / "ro" / "metrics.csv").read_text().splitlines()
+    assert any(",pretrain/heldout_keypoint_px," in r for r in rows)
+    capsys.readouterr()
+    out = tmp_path / "eval"
+    assert eval_main(["--run", str(tmp_path / "ro"), "--episodes", "1", "--num-envs", "1",
+                      "--subsets", "shoulder", "--out", str(out), "--no-progress"]) == 0  # fmt: skip
+    assert (out / "eval_subsets.csv").exists()

@@ -10,7 +10,7 @@
 """
 
 from mv_maniskill.agents.cem import CEMConfig, CEMSampler
-from mv_maniskill.agents.encoders import ENCODERS, make_encoder
+from mv_maniskill.agents.encoders import ENCODERS, StateReadoutEncoder, make_encoder
 from mv_maniskill.agents.learner import Learner, LearnerConfig, set_deterministic
 from mv_maniskill.agents.networks import CHANNELS, EMBED_DIM, QNetwork
 from mv_maniskill.agents.replay import EpisodeReplay
@@ -27,9 +27,19 @@ def build_qnetwork(
     merge: str = "add",
     action_features: str = "raw",
     tower: str = "strided",
+    state_readout: bool = False,
 ) -> QNetwork:
-    """The Q-network with the encoder registered as ``encoder`` (``state_dim`` for ``state_mlp``)."""
-    enc = make_encoder(encoder, num_views, resolution, embed_dim, channels, state_dim=state_dim, tower=tower)
+    """The Q-network with the encoder registered as ``encoder`` (``state_dim`` for ``state_mlp``, and
+    with ``state_readout`` the size of the state its image encoder is read through)."""
+    if state_readout:
+        if state_dim is None:
+            raise ValueError("a state read-out needs the size of the task's state (state_dim)")
+        image = make_encoder(encoder, num_views, resolution, embed_dim, channels, tower=tower)
+        enc = StateReadoutEncoder(image, state_dim)
+    else:
+        enc = make_encoder(
+            encoder, num_views, resolution, embed_dim, channels, state_dim=state_dim, tower=tower
+        )
     return QNetwork(
         enc, hidden=embed_dim, layer_norm=layer_norm, merge=merge, action_features=action_features
     )

@@ -15,10 +15,19 @@ from torch import Tensor
 def random_shift(images: list[Tensor], pad: int, generator: torch.Generator) -> list[Tensor]:
     """Shift every image tensor in ``images`` (each (B, V, H, W, C), same B, V, H, W) by one offset
     per (sample, view) drawn from ``generator``; returns new tensors of the same shapes and dtypes."""
+    return shift_with_offsets(images, pad, generator)[0]
+
+
+def shift_with_offsets(
+    images: list[Tensor], pad: int, generator: torch.Generator
+) -> tuple[list[Tensor], Tensor | None]:
+    """:func:`random_shift` that also returns its offsets (2, B, V) in pixels, (rows, columns): the
+    content of image ``(b, v)`` moved by ``-offset``, so a point at pixel (x, y) is now at
+    (x - offset[1], y - offset[0]) (``None`` at ``pad = 0``)."""
     if pad < 0:
         raise ValueError(f"random shift needs pad >= 0, got {pad}")
     if pad == 0 or not images:
-        return list(images)
+        return list(images), None
     b, v, h, w = images[0].shape[:4]
     dev = images[0].device
     shift = torch.randint(-pad, pad + 1, (2, b, v), generator=generator).to(dev)
@@ -26,4 +35,4 @@ def random_shift(images: list[Tensor], pad: int, generator: torch.Generator) -> 
     xs = (torch.arange(w, device=dev)[None, None, :] + shift[1][..., None]).clamp(0, w - 1)  # (B, V, W)
     bi = torch.arange(b, device=dev)[:, None, None, None]
     vi = torch.arange(v, device=dev)[None, :, None, None]
-    return [img[bi, vi, ys[..., :, None], xs[..., None, :]] for img in images]
+    return [img[bi, vi, ys[..., :, None], xs[..., None, :]] for img in images], shift

@@ -16,6 +16,10 @@ from torch import Tensor, nn
 
 from mv_maniskill.agents.networks import CHANNELS, DEPTH_SCALE, EMBED_DIM, RGB_SCALE, TOWERS
 
+STATE_SCALE = 10.0
+"""Privileged positions arrive in metres; networks see them in decimetres, so centimetre offsets are
+not drowned (``state_mlp``'s input, the state read-out's and pretraining's output)."""
+
 
 def resolve_view_mask(view_mask: Tensor | None, batch: int, num_views: int, device: torch.device) -> Tensor:
     """A (B, V) bool mask from ``None`` (all views), (V,) or (B, V); raises if a row keeps no view."""
@@ -88,6 +92,10 @@ class Encoder(nn.Module):
     def tower(self, in_channels: int = 3, scale: float = RGB_SCALE) -> nn.Module:
         return TOWERS[self.tower_kind](in_channels, self.resolution, self.embed_dim, self.channels, scale)
 
+    def view_embeddings(self, rgb: Tensor) -> Tensor:
+        """Each view's own tower embedding (B, V, E), before any fusion (for per-view supervision)."""
+        raise ValueError(f"{type(self).__name__} has no per-view RGB towers")
+
     def mask(self, rgb: Tensor, view_mask: Tensor | None) -> Tensor:
         if rgb.dim() != 5 or rgb.shape[1] != self.num_views:
             raise ValueError(f"expected rgb (B, {self.num_views}, H, W, 3), got {tuple(rgb.shape)}")
@@ -112,6 +120,10 @@ class SingleViewEncoder(Encoder):
     ) -> tuple[Tensor, Tensor]:
         m = self.mask(rgb, view_mask)
         return self.rgb_tower(rgb[:, 0])[:, None], m[:, :1]
+
+    def view_embeddings(self, rgb: Tensor) -> Tensor:
+        self.mask(rgb, None)
+        return self.rgb_tower(rgb[:, 0])[:, None].float()
 
 
 class RGBDEncoder(Encoder):
@@ -143,6 +155,10 @@ class MultiTowerEncoder(Encoder):
 
     def training_mask(self, m: Tensor) -> Tensor:
         return m
+
+    def view_embeddings(self, rgb: Tensor) -> Tensor:
+        self.mask(rgb, None)
+        return torch.stack([t(rgb[:, i]).float() for i, t in enumerate(self.towers)], 1)
 
     def forward(
         self, rgb: Tensor, depth: Tensor | None, view_mask: Tensor | None = None
@@ -180,6 +196,11 @@ class SiameseEncoder(Encoder):
         ones = torch.ones(rgb.shape[0], 1, dtype=torch.bool, device=rgb.device)
         return (total / m.sum(1, keepdim=True).float())[:, None], ones
 
+    def view_embeddings(self, rgb: Tensor) -> Tensor:
+        self.mask(rgb, None)
+        b, v = rgb.shape[:2]
+        return self.shared_tower(rgb.flatten(0, 1)).float().reshape(b, v, -1)
+
 
 class QAggregateEncoder(Encoder):
     """``mv_qagg``: one tower per view, each feeding its own Q head (a whole Q-network per view).
@@ -201,6 +222,10 @@ class QAggregateEncoder(Encoder):
             [masked_tower(t, rgb[:, i], m[:, i], self.embed_dim) for i, t in enumerate(self.towers)], 1
         )
         return emb, m
+
+    def view_embeddings(self, rgb: Tensor) -> Tensor:
+        self.mask(rgb, None)
+        return torch.stack([t(rgb[:, i]).float() for i, t in enumerate(self.towers)], 1)
 
 
 class StateMLPEncoder(Encoder):
@@ -233,8 +258,83 @@ class StateMLPEncoder(Encoder):
         ones = torch.ones(state.shape[0], 1, dtype=torch.bool, device=state.device)
         return self.mlp(state * self.STATE_SCALE)[:, None], ones
 
-    STATE_SCALE = 10.0
-    """Positions arrive in metres; the MLP sees decimetres, so centimetre offsets are not drowned."""
+    STATE_SCALE = STATE_SCALE
+
+
+class StateHead(nn.Module):
+    """A linear read-out of the state from an encoder's embedding (mean over its heads' embeddings)."""
+
+    SCALE = STATE_SCALE
+
+    def __init__(self, embed_dim: int, state_dim: int, mean: Tensor | None = None):
+        super().__init__()
+        self.linear = nn.Linear(embed_dim, state_dim)
+        self.register_buffer("mean", torch.zeros(state_dim) if mean is None else mean.float().clone())
+
+    def forward(self, embedding: Tensor, weight: Tensor) -> Tensor:
+        w = weight.float()
+        pooled = (embedding.float() * w[..., None]).sum(1) / w.sum(1, keepdim=True)
+        return self.linear(torch.relu(pooled)) + self.mean
+
+
+class StateReadoutEncoder(nn.Module):
+    """An image encoder read through an estimate of the task's state (a deviation from the paper).
+
+    The image encoder's embedding goes through a :class:`StateHead` to an estimate (B, D) of the
+    privileged state, in decimetres, and that through the same MLP as ``state_mlp``: the Q-head sees
+    the images only through the positions they were trained to show (``mv-train --state-readout``,
+    the read-out trained by state-supervised pretraining). The agent still acts on images and the
+    gripper bit alone; the estimate is part of its network, not an input. ``readout`` and ``mlp``
+    run in float32 even when the towers run in bfloat16 (a bfloat16 decimetre carries 8 bits: 2 mm
+    at half a metre).
+    """
+
+    privileged = False
+    num_heads = 1
+
+    def __init__(self, image_encoder: Encoder, state_dim: int):
+        super().__init__()
+        if (
+            image_encoder.num_heads != 1
+            or image_encoder.uses_depth
+            or getattr(image_encoder, "privileged", False)
+        ):
+            raise ValueError(
+                f"a state read-out takes a fused RGB image encoder, not {type(image_encoder).__name__}"
+            )
+        if state_dim < 1:
+            raise ValueError(f"a state read-out needs the state's size, got {state_dim}")
+        self.image_encoder = image_encoder
+        self.num_views, self.resolution, self.embed_dim = (
+            image_encoder.num_views,
+            image_encoder.resolution,
+            image_encoder.embed_dim,
+        )
+        self.uses_depth = False
+        self.readout = StateHead(image_encoder.embed_dim, state_dim)
+        e = image_encoder.embed_dim
+        self.mlp = nn.Sequential(nn.Linear(state_dim, 4 * e), nn.ReLU(), nn.Linear(4 * e, e))
+
+    def estimate(self, rgb: Tensor, view_mask: Tensor | None = None) -> Tensor:
+        """The state estimate (B, D), in decimetres, from the images of the kept views."""
+        emb, w = self.image_encoder(rgb, None, view_mask)
+        with torch.autocast(rgb.device.type, enabled=False):
+            return self.readout(emb.float(), w)
+
+    def forward(
+        self, rgb: Tensor, depth: Tensor | None = None, view_mask: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        est = self.estimate(rgb, view_mask)
+        with torch.autocast(rgb.device.type, enabled=False):
+            out = self.mlp(est)
+        return out[:, None], torch.ones(rgb.shape[0], 1, dtype=torch.bool, device=rgb.device)
+
+    def view_embeddings(self, rgb: Tensor) -> Tensor:
+        return self.image_encoder.view_embeddings(rgb)
+
+    def pretrained_parts(self) -> list[nn.Module]:
+        """What state-supervised pretraining trains (and ``--freeze-encoder`` keeps fixed)."""
+        return [self.image_encoder, self.readout]
 
 
 ENCODERS: dict[str, type[Encoder]] = {

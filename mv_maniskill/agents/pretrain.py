@@ -17,23 +17,67 @@ training only, and runs that use them say so in their config (``pretrain_state_d
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
-from mv_maniskill.agents.augment import random_shift
+from mv_maniskill.agents.augment import shift_with_offsets
+from mv_maniskill.agents.encoders import StateHead
 from mv_maniskill.agents.networks import autocast
 from mv_maniskill.data import EpisodeDir
 
-STATE_SCALE = 10.0
-"""Positions arrive in metres; the regression works in decimetres (as ``state_mlp`` sees them)."""
+STATE_SCALE = StateHead.SCALE
 HUBER_DELTA = 0.5
 """Errors above 5 cm (0.5 dm) cost linearly, not quadratically: a block knocked out of the bins, out
 of every camera's view, sits 30-50 cm off (444 mm RMSE on those 1.7 % of frames, 19-25 mm on the
 frames of the first three quarters of the episodes) and a squared loss spent the steps on them."""
+
+
+KEYPOINT_SCALE = 10.0
+"""Image coordinates of the keypoint labels, in tenths of the image side: one pixel at 64x64 is
+0.16, about what a centimetre is (0.1) in the state's decimetres, so the two losses weigh alike."""
+
+
+def state_positions(state: np.ndarray) -> np.ndarray:
+    """The P world positions (T, P, 3) in states (T, D) laid out as every task's state observation is:
+    the gripper bit, P positions (the tool's first), then the P - 1 offsets of the others from the tool."""
+    d = state.shape[-1]
+    if (d + 2) % 6:
+        raise ValueError(f"a state of {d} numbers is not [gripper, P positions, P-1 offsets from the tool]")
+    p = (d + 2) // 6
+    return state[:, 1 : 1 + 3 * p].reshape(len(state), p, 3)
+
+
+def paired_keypoints(images: EpisodeDir, states: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """Per-view 2-D labels for the first ``len(states)`` episodes of ``images``: where each position
+    of the state (:func:`state_positions`) lies in each camera's image, (T+1, V, P, 2) as (x right,
+    y down) in units of :data:`KEYPOINT_SCALE` across the image.
+
+    The cameras of an episode are those its reset seed draws (per-env episode RNG), recomputed with
+    no rendering (:func:`mv_maniskill.framing.episode_cameras`); an episode whose reset no longer gives
+    the recorded state (recorded by an older version of the tasks) raises ``ValueError``.
+    """
+    from mv_maniskill.framing import episode_cameras, project
+
+    meta = images.meta
+    idx = images.indices()[: len(states)]
+    seeds = [int(images.read(i, ("seed",))["seed"]) for i in idx]
+    ks, es, first = episode_cameras(meta["task"], seeds, meta["cameras"], int(meta["resolution"]))
+    out = []
+    for j, (i, seed, st) in enumerate(zip(idx, seeds, states)):
+        if first[j].shape != st[0].shape or not np.allclose(first[j], st[0], atol=1e-4):
+            raise ValueError(
+                f"episode {i} (seed {seed}) of {images.root}: a reset with its seed gives another scene than "
+                "the one recorded (recorded by an older version of the tasks); record the demonstrations again"
+            )
+        pos = state_positions(np.asarray(st, np.float64)).reshape(-1, 3)
+        uv = np.stack([project(k, e, pos) for k, e in zip(ks[j], es[j])], 1)  # (T+1 * P, V, 2)
+        uv = uv.reshape(len(st), -1, len(ks[j]), 2).transpose(0, 2, 1, 3)
+        out.append((uv / float(meta["resolution"]) * KEYPOINT_SCALE).astype(np.float32))
+    return out
 
 
 def paired_states(images: EpisodeDir, states: EpisodeDir) -> list[np.ndarray]:
@@ -68,18 +112,24 @@ def paired_states(images: EpisodeDir, states: EpisodeDir) -> list[np.ndarray]:
     return out
 
 
-class StateHead(nn.Module):
-    """A linear read-out of the state from an encoder's embedding (mean over its heads' embeddings)."""
+class KeypointHead(nn.Module):
+    """Per view, a linear read-out of the image coordinates of P points from that view's own tower
+    embedding (:meth:`mv_maniskill.agents.encoders.Encoder.view_embeddings`)."""
 
-    def __init__(self, embed_dim: int, state_dim: int, mean: Tensor | None = None):
+    def __init__(self, embed_dim: int, num_views: int, num_points: int, mean: Tensor):
         super().__init__()
-        self.linear = nn.Linear(embed_dim, state_dim)
-        self.register_buffer("mean", torch.zeros(state_dim) if mean is None else mean.float().clone())
+        self.num_points = num_points
+        self.linear = nn.ModuleList(nn.Linear(embed_dim, 2 * num_points) for _ in range(num_views))
+        self.register_buffer("mean", mean.float().clone())  # (V, P, 2)
 
-    def forward(self, embedding: Tensor, weight: Tensor) -> Tensor:
-        w = weight.float()
-        pooled = (embedding.float() * w[..., None]).sum(1) / w.sum(1, keepdim=True)
-        return self.linear(torch.relu(pooled)) + self.mean
+    def forward(self, views: Tensor) -> Tensor:
+        """(B, V, E) -> (B, V, P, 2)."""
+        b = views.shape[0]
+        out = [
+            lin(torch.relu(views[:, v].float())).reshape(b, self.num_points, 2)
+            for v, lin in enumerate(self.linear)
+        ]
+        return torch.stack(out, 1) + self.mean
 
 
 @dataclass
@@ -93,6 +143,8 @@ class PretrainResult:
     train_rmse: float
     heldout_median: float
     head: StateHead
+    heldout_keypoint_px: float | None = None
+    """Median over held-out frames, views and points of the keypoint error, in pixels (None: no keypoints)."""
 
 
 class StatePretrainer:
@@ -101,6 +153,14 @@ class StatePretrainer:
 
     ``frames[i]`` (T+1, V, H, W, 3) uint8 and ``states[i]`` (T+1, D) are one episode. The last
     ``heldout`` share of the episodes is left out of training and measured, so over-fitting shows.
+
+    With ``keypoints`` (per episode (T+1, V, P, 2), :func:`paired_keypoints`), each view's tower is
+    also trained to say where the state's positions lie in its own image (a :class:`KeypointHead`,
+    Huber loss weighted by ``keypoint_weight``, labels moved with the random shift of their image),
+    a label a convolutional tower can learn locally, where the 3-D state needs every view's geometry.
+    Points outside an image are left out of its loss. ``head``: the read-out to train (a state
+    read-out encoder's own), else a fresh one. ``total_steps``: anneal the learning rate along a
+    cosine to 2 % of ``lr`` over that many steps (constant when None).
     """
 
     def __init__(
@@ -114,6 +174,10 @@ class StatePretrainer:
         precision: str = "float32",
         seed: int = 0,
         heldout: float = 0.1,
+        keypoints: Sequence[np.ndarray] | None = None,
+        keypoint_weight: float = 1.0,
+        head: StateHead | None = None,
+        total_steps: int | None = None,
     ):
         if len(frames) != len(states) or not frames:
             raise ValueError(
@@ -143,9 +207,35 @@ class StatePretrainer:
         self.train_probe = self.train_rows[:: max(1, len(self.train_rows) // len(self.test_rows))]
         self.generator = torch.Generator().manual_seed(seed)
         mean = self.target[torch.from_numpy(self.train_rows)].mean(0)
-        self.head = StateHead(encoder.embed_dim, self.target.shape[1], mean).to(self.device)
+        if head is None:
+            head = StateHead(encoder.embed_dim, self.target.shape[1])
+        if head.linear.out_features != self.target.shape[1]:
+            raise ValueError(
+                f"the head reads out {head.linear.out_features} numbers, the states hold {self.target.shape[1]}"
+            )
+        head.mean.copy_(mean)
+        self.head = head.to(self.device)
+        params = list(encoder.parameters()) + list(self.head.parameters())
+        self.keypoints = self.keypoint_head = None
+        self.keypoint_weight = keypoint_weight
+        if keypoints is not None:
+            if len(keypoints) != len(frames):
+                raise ValueError(f"{len(keypoints)} keypoint arrays for {len(frames)} image episodes")
+            for i, (f, k) in enumerate(zip(frames, keypoints)):
+                if k.shape[:2] != (len(f), f.shape[1]):
+                    raise ValueError(f"episode {i}: keypoints {k.shape} do not match frames {f.shape}")
+            self.keypoints = torch.from_numpy(np.concatenate(keypoints).astype(np.float32)).to(self.device)
+            kp_mean = self.keypoints[torch.from_numpy(self.train_rows)].mean(0)
+            v, p = self.keypoints.shape[1:3]
+            self.keypoint_head = KeypointHead(encoder.embed_dim, v, p, kp_mean).to(self.device)
+            params += list(self.keypoint_head.parameters())
         encoder.requires_grad_(True)
-        self.optimizer = torch.optim.Adam(list(encoder.parameters()) + list(self.head.parameters()), lr=lr)
+        self.optimizer = torch.optim.Adam(params, lr=lr)
+        self.schedule = None
+        if total_steps is not None:
+            self.schedule = torch.optim.lr_scheduler.CosineAnnealingLR(
+                self.optimizer, T_max=max(1, total_steps), eta_min=0.02 * lr
+            )
         self.steps = 0
 
     def step(self) -> float:
@@ -155,18 +245,60 @@ class StatePretrainer:
             torch.randint(len(self.train_rows), (self.batch_size,), generator=self.generator)
         ]
         idx = torch.from_numpy(rows)
-        (x,) = random_shift([self.images[idx]], self.augment_pad, self.generator)
+        (x,), shift = shift_with_offsets([self.images[idx]], self.augment_pad, self.generator)
         with autocast(self.precision, self.device):
-            emb, w = self.encoder(x, None)
+            if self.keypoints is None:
+                emb, w = self.encoder(x, None)
+            else:
+                views = self.encoder.view_embeddings(x)
+                emb, w = self.pool(views)
         err = self.head(emb, w) - self.target[idx]
         loss = torch.nn.functional.huber_loss(err, torch.zeros_like(err), delta=HUBER_DELTA, reduction="sum")
+        if self.keypoints is not None:
+            target = self.keypoints[idx]  # (B, V, P, 2) in KEYPOINT_SCALE units; shift: (2, B, V) pixels
+            if shift is not None:
+                moved = torch.stack([shift[1], shift[0]], -1).float() * (KEYPOINT_SCALE / x.shape[3])
+                target = target - moved[:, :, None, :]
+            kerr = self.keypoint_head(views) - target
+            inside = ((target >= 0) & (target <= KEYPOINT_SCALE)).all(-1, keepdim=True)
+            kloss = torch.nn.functional.huber_loss(
+                kerr * inside, torch.zeros_like(kerr), delta=HUBER_DELTA, reduction="sum"
+            )
+            loss = loss + self.keypoint_weight * kloss
         loss = loss / len(idx)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
+        if self.schedule is not None and self.steps < self.schedule.T_max:
+            self.schedule.step()
         self.encoder.eval()
         self.steps += 1
         return float(loss.detach())
+
+    def pool(self, views: Tensor) -> tuple[Tensor, Tensor]:
+        """The fused embedding (B, 1, E) and weight of per-view embeddings, as the encoder's forward
+        fuses them (the mean of its views; ``mv_dropout`` over a random subset in training)."""
+        m = torch.ones(views.shape[:2], dtype=torch.bool, device=views.device)
+        m = getattr(self.encoder, "training_mask", lambda m: m)(m) if self.encoder.training else m
+        mf = m.float()[..., None]
+        pooled = (views * mf).sum(1, keepdim=True) / mf.sum(1, keepdim=True)
+        return pooled, torch.ones(views.shape[0], 1, dtype=torch.bool, device=views.device)
+
+    @torch.no_grad()
+    def keypoint_errors(self, rows: np.ndarray) -> Tensor:
+        """Distance in pixels between predicted and labelled image points, (len(rows), V, P), in eval
+        mode (NaN where the point lies outside the image)."""
+        self.encoder.eval()
+        pred = []
+        for k in range(0, len(rows), 256):
+            r = torch.from_numpy(rows[k : k + 256])
+            with autocast(self.precision, self.device):
+                views = self.encoder.view_embeddings(self.images[r])
+            pred.append(self.keypoint_head(views))
+        target = self.keypoints[torch.from_numpy(rows)]
+        px = (torch.cat(pred) - target).norm(dim=-1) * (self.images.shape[3] / KEYPOINT_SCALE)
+        inside = ((target >= 0) & (target <= KEYPOINT_SCALE)).all(-1)
+        return torch.where(inside, px, torch.full_like(px, float("nan")))
 
     @torch.no_grad()
     def errors(self, rows: np.ndarray) -> Tensor:
@@ -189,12 +321,16 @@ class StatePretrainer:
         return float(self.errors(rows).norm(dim=-1).median())
 
     def result(self) -> PretrainResult:
+        kp = None
+        if self.keypoints is not None:
+            kp = float(self.keypoint_errors(self.test_rows).nanmedian())
         return PretrainResult(
             self.steps,
             self.rmse(self.test_rows),
             self.rmse(self.train_probe),
             self.median_error(self.test_rows),
             self.head,
+            kp,
         )
 
 
@@ -204,12 +340,19 @@ def pretrain_encoder(
     states: Sequence[np.ndarray],
     steps: int,
     progress: bool = False,
+    report_every: int = 0,
+    on_report: Callable[[PretrainResult], None] | None = None,
     **kwargs,
 ) -> PretrainResult:
-    """``steps`` steps of :class:`StatePretrainer` (its keyword arguments pass through)."""
+    """``steps`` steps of :class:`StatePretrainer` (its keyword arguments pass through), the
+    learning rate annealed over them; every ``report_every`` steps (0: never) ``on_report`` gets
+    the errors so far (a long pretraining can be watched)."""
     from tqdm import tqdm
 
+    kwargs.setdefault("total_steps", steps)
     trainer = StatePretrainer(encoder, frames, states, **kwargs)
-    for _ in tqdm(range(steps), desc="encoder pretraining", disable=not progress):
+    for k in tqdm(range(1, steps + 1), desc="encoder pretraining", disable=not progress):
         trainer.step()
+        if on_report is not None and report_every > 0 and k % report_every == 0 and k < steps:
+            on_report(trainer.result())
     return trainer.result()

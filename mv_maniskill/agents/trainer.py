@@ -139,7 +139,15 @@ class TrainConfig:
     """Supervised steps (batch 64, Adam 1e-3) training the image encoder to regress the state of the
     demonstration frames from their images before the offline phase; 0: none (the paper)."""
     freeze_encoder: bool = False
-    """Keep the pretrained encoder fixed during Q-learning (only the Q-head learns)."""
+    """Keep the pretrained encoder fixed during Q-learning (only the Q-head learns; with
+    state_readout, the read-out's MLP and the Q-head)."""
+    pretrain_keypoints: float = 0.0
+    """Weight of per-view 2-D keypoint labels in pretraining: each view's tower also learns where
+    the state's positions lie in its own image (cameras recomputed from the episode seeds); 0: none."""
+    state_readout: bool = False
+    """The Q-network reads the images through the pretraining head's state estimate (the image
+    encoder, a linear read-out to the D numbers of the state, then state_mlp's MLP), so Q-learning
+    sees the positions the towers were trained to show. Needs pretrain_updates; images only at run time."""
     synthetic_demos: int = 300
     """Scripted demonstrations recorded for MVSynthetic-v0 when no demo_dir is given."""
     replay_episodes: int = 1_000
@@ -219,6 +227,13 @@ class TrainConfig:
                 raise UsageError(
                     f"pretrain_state_dir: {self.pretrain_state_dir} is not an episode folder (no meta.json)"
                 )
+        if self.pretrain_keypoints < 0:
+            raise UsageError(f"pretrain_keypoints must be at least 0, got {self.pretrain_keypoints}")
+        if (self.pretrain_keypoints > 0 or self.state_readout) and self.pretrain_updates == 0:
+            what = "state_readout reads a pretrained estimate" if self.state_readout else "pretrain_keypoints"
+            raise UsageError(f"{what}; set pretrain_updates too")
+        if self.state_readout and self.encoder == "mv_qagg":
+            raise UsageError("state_readout needs a fused encoder; mv_qagg keeps one Q-head per view")
         if self.freeze_encoder and self.pretrain_updates == 0:
             raise UsageError("freeze_encoder keeps a pretrained encoder fixed; set pretrain_updates too")
         if self.act_cem_samples is not None and self.act_cem_samples < self.cem.num_elites:
@@ -253,7 +268,8 @@ class TrainConfig:
         return CEMSampler(dataclasses.replace(self.cem, num_samples=self.act_cem_samples))
 
     def build_qnetwork(self, state_dim: int | None = None):
-        """The Q-network this configuration describes (``state_dim`` for ``state_mlp``), on ``device``."""
+        """The Q-network this configuration describes (``state_dim`` for ``state_mlp`` and for
+        ``state_readout``), on ``device``."""
         return build_qnetwork(
             self.encoder,
             len(self.views),
@@ -265,6 +281,7 @@ class TrainConfig:
             self.head_merge,
             self.action_features,
             self.tower,
+            self.state_readout,
         ).to(self.device)
 
     def to_dict(self) -> dict[str, Any]:
@@ -506,7 +523,7 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.run_dir / "config.json", json.dumps(cfg.to_dict(), indent=2))
         state_dim = self.state_dim()
-        self.qnet = cfg.build_qnetwork(state_dim)
+        self.qnet = cfg.build_qnetwork(self.readout_dim() if cfg.state_readout else state_dim)
         self.cem = CEMSampler(cfg.cem)
         self.act_cem = cfg.act_cem()
         self.learner = Learner(self.qnet, cfg.learner, self.cem, seed=cfg.seed)
@@ -568,6 +585,20 @@ class Trainer:
             return None
         return int(self.envs.single_observation_space.shape[0])
 
+    def readout_dim(self) -> int:
+        """Size of the state a state read-out estimates: that of the pretraining labels."""
+        try:
+            labels = EpisodeDir(self.cfg.pretrain_state_dir)
+            first = labels.indices()[0]
+            return int(labels.read(first, ("state",))["state"].shape[1])
+        except (FileNotFoundError, IndexError, KeyError, ValueError) as e:
+            raise UsageError(f"pretrain_state_dir: no state episode to size the read-out ({e})") from None
+
+    def pretrained_parts(self) -> list[torch.nn.Module]:
+        """What pretraining trains and ``freeze_encoder`` keeps fixed."""
+        enc = self.qnet.encoder
+        return enc.pretrained_parts() if hasattr(enc, "pretrained_parts") else [enc]
+
     def load_demos(self) -> None:
         cfg = self.cfg
         if cfg.demo_dir is not None:
@@ -604,7 +635,8 @@ class Trainer:
         self.learner.load_state_dict(ckpt["learner"])
         self.pretrained = bool(ckpt.get("pretrained", False))
         if self.pretrained and self.cfg.freeze_encoder:
-            self.qnet.encoder.requires_grad_(False)
+            for part in self.pretrained_parts():
+                part.requires_grad_(False)
         if "collector" in ckpt:
             self.collector_state = ckpt["collector"]
         else:  # checkpoints from before Collector.state_dict
@@ -653,16 +685,33 @@ class Trainer:
 
     def pretrain(self) -> None:
         """State-supervised pretraining of the encoder on the demonstrations (see TrainConfig)."""
-        from mv_maniskill.agents.pretrain import paired_states, pretrain_encoder
+        from mv_maniskill.agents.pretrain import paired_keypoints, paired_states, pretrain_encoder
 
         cfg = self.cfg
         t0 = time.time()
         try:
-            states = paired_states(EpisodeDir(cfg.demo_dir), EpisodeDir(cfg.pretrain_state_dir))
+            images = EpisodeDir(cfg.demo_dir)
+            states = paired_states(images, EpisodeDir(cfg.pretrain_state_dir))
+            keypoints = paired_keypoints(images, states) if cfg.pretrain_keypoints > 0 else None
         except (FileNotFoundError, ValueError) as e:
             raise UsageError(f"pretrain_state_dir: {e}") from None
+        readout = cfg.state_readout
+
+        def report(result, seconds: float | None = None) -> None:
+            metrics = {
+                "pretrain/steps": float(result.steps),
+                "pretrain/heldout_rmse_m": result.heldout_rmse,
+                "pretrain/train_rmse_m": result.train_rmse,
+                "pretrain/heldout_median_m": result.heldout_median,
+            }
+            if result.heldout_keypoint_px is not None:
+                metrics["pretrain/heldout_keypoint_px"] = result.heldout_keypoint_px
+            if seconds is not None:
+                metrics["time/pretrain_s"] = seconds
+            self.log.log(self.env_steps, self.learner.updates, metrics)
+
         result = pretrain_encoder(
-            self.qnet.encoder,
+            self.qnet.encoder.image_encoder if readout else self.qnet.encoder,
             [ep["rgb"] for ep in self.replay.demos],
             states,
             cfg.pretrain_updates,
@@ -670,21 +719,18 @@ class Trainer:
             precision=self.learner.precision,
             seed=cfg.seed,
             progress=cfg.progress,
+            keypoints=keypoints,
+            keypoint_weight=cfg.pretrain_keypoints,
+            head=self.qnet.encoder.readout if readout else None,
+            report_every=2000,
+            on_report=report,
         )
         self.learner.sync_targets()
         if cfg.freeze_encoder:
-            self.qnet.encoder.requires_grad_(False)
+            for part in self.pretrained_parts():
+                part.requires_grad_(False)
         self.pretrained = True
-        self.log.log(
-            self.env_steps,
-            self.learner.updates,
-            {
-                "pretrain/heldout_rmse_m": result.heldout_rmse,
-                "pretrain/train_rmse_m": result.train_rmse,
-                "pretrain/heldout_median_m": result.heldout_median,
-                "time/pretrain_s": time.time() - t0,
-            },
-        )
+        report(result, time.time() - t0)
         self.checkpoint()
 
     def offline_phase(self) -> None:

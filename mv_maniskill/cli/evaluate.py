@@ -115,6 +115,7 @@ def load_run(run: Path):
         head_merge=c.get("head_merge", "add"),
         action_features=c.get("action_features", "raw"),  # runs from before canonical features
         tower=c.get("tower", "strided"),  # runs from before the tower choice
+        state_readout=c.get("state_readout", False),  # runs from before the state read-out
     )
     weights = ckpt["learner"]["q"]
     state_dim = int(weights["encoder.mlp.0.weight"].shape[1]) if "encoder.mlp.0.weight" in weights else None
