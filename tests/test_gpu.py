@@ -1,8 +1,10 @@
-"""GPU-parallel simulation path (PhysX GPU + batched rendering). Skipped where no CUDA device exists."""
+"""GPU-parallel simulation path (PhysX GPU + batched rendering). Skipped where no CUDA device exists,
+unless ``MV_REQUIRE_GPU=1`` (then a machine without one fails here instead of passing by skipping)."""
 
 from __future__ import annotations
 
 import math
+import os
 
 import pytest
 import torch
@@ -11,7 +13,10 @@ import mv_maniskill  # noqa: F401
 from mv_maniskill import interface as itf
 from mv_maniskill import scene as sc
 
-pytestmark = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+pytestmark = pytest.mark.skipif(
+    not torch.cuda.is_available() and os.environ.get("MV_REQUIRE_GPU") != "1",
+    reason="needs a CUDA GPU (MV_REQUIRE_GPU=1 makes this a failure)",
+)
 
 
 def test_batched_envs_draw_noise_per_env_and_step():
