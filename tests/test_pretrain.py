@@ -79,6 +79,13 @@ def test_state_positions_reads_the_task_layout():
     np.testing.assert_array_equal(state_positions(st)[0], np.arange(1, 10).reshape(3, 3))
     with pytest.raises(ValueError, match="not \\[gripper, P positions"):
         state_positions(np.zeros((1, 15), np.float32))
+    # pretraining's errors count positions only: a wrong gripper bit and the offsets do not enter
+    err = torch.zeros(2, 16)
+    err[:, 0] = 1.0  # the gripper bit
+    err[0, 1:4] = torch.tensor([0.03, 0.04, 0.0])  # the tool, 5 cm off in frame 0
+    err[:, 10:] = 0.5  # offsets from the tool
+    d = StatePretrainer.position_errors(err)
+    torch.testing.assert_close(d, torch.tensor([[0.05, 0.0, 0.0], [0.0, 0.0, 0.0]]))
 
 
 def _write(folder, task, obs_mode, eps):

@@ -134,9 +134,9 @@ class KeypointHead(nn.Module):
 
 @dataclass
 class PretrainResult:
-    """What pretraining reached on held-out and on training frames, in metres: the RMSE of the state
-    vector, and the median over frames of its error's norm (outliers such as a block knocked out of
-    view dominate the RMSE)."""
+    """What pretraining reached on held-out and on training frames, in metres: the root mean squared
+    and the median distance of the predicted positions (tool and blocks, over frames and positions;
+    outliers such as a block knocked out of view dominate the RMSE)."""
 
     steps: int
     heldout_rmse: float
@@ -312,13 +312,24 @@ class StatePretrainer:
             pred.append(self.head(emb, w))
         return (torch.cat(pred) - self.target[torch.from_numpy(rows)]) / STATE_SCALE
 
+    @staticmethod
+    def position_errors(err: Tensor) -> Tensor:
+        """Distances (N, P) between predicted and true positions, from errors (N, D) of a task state
+        (:func:`state_positions`: the gripper bit and the offsets from the tool left out); the norm of
+        the whole vector (N, 1) for states of another layout."""
+        d = err.shape[1]
+        if (d + 2) % 6:
+            return err.norm(dim=-1, keepdim=True)
+        p = (d + 2) // 6
+        return err[:, 1 : 1 + 3 * p].reshape(len(err), p, 3).norm(dim=-1)
+
     def rmse(self, rows: np.ndarray) -> float:
-        """Root mean squared error (metres) of the whole state vector over ``rows``."""
-        return float(self.errors(rows).pow(2).sum(-1).mean().sqrt())
+        """Root mean squared distance (metres) of the predicted positions over ``rows``."""
+        return float(self.position_errors(self.errors(rows)).pow(2).mean().sqrt())
 
     def median_error(self, rows: np.ndarray) -> float:
-        """Median over ``rows`` of the norm of the state's error (metres)."""
-        return float(self.errors(rows).norm(dim=-1).median())
+        """Median distance (metres) of the predicted positions over ``rows`` (frames x positions)."""
+        return float(self.position_errors(self.errors(rows)).median())
 
     def result(self) -> PretrainResult:
         kp = None
