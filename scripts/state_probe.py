@@ -63,6 +63,12 @@ def main() -> None:
     p.add_argument(
         "--constant-lr", action="store_true", help="no cosine annealing of the learning rate over --steps"
     )
+    p.add_argument(
+        "--from-run",
+        default=None,
+        help="measure the pretrained image encoder and state read-out of this mv-train --state-readout run "
+        "instead of training one (its --demo-dir and --episodes, so the held-out episodes are its own)",
+    )
     p.add_argument("--save", default=None, help="write the trained encoder's state_dict here (torch.save)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
@@ -82,7 +88,22 @@ def main() -> None:
             raise SystemExit(f"error: {e}") from None
     frames = [rgb.read(i)["rgb"] for i in rgb.indices()[: len(states)]]
     task = rgb.meta["task"]
-    enc = make_encoder(args.encoder, frames[0].shape[1], frames[0].shape[2], args.embed_dim, tower=args.tower)
+    head = None
+    if args.from_run:
+        from pathlib import Path
+
+        from mv_maniskill.cli.evaluate import load_run
+
+        tcfg, qnet, _, _ = load_run(Path(args.from_run))
+        if not getattr(tcfg, "state_readout", False):
+            raise SystemExit(f"error: {args.from_run} has no state read-out (mv-train --state-readout)")
+        enc, head = qnet.encoder.image_encoder, qnet.encoder.readout
+        trained_mean = head.mean.clone()
+        args.encoder, args.tower, args.embed_dim, args.steps = tcfg.encoder, tcfg.tower, tcfg.embed_dim, 0
+    else:
+        enc = make_encoder(
+            args.encoder, frames[0].shape[1], frames[0].shape[2], args.embed_dim, tower=args.tower
+        )
     pt = StatePretrainer(
         enc,
         frames,
@@ -95,8 +116,11 @@ def main() -> None:
         heldout=0.1,
         keypoints=keypoints,
         keypoint_weight=args.keypoints,
-        total_steps=None if args.constant_lr else args.steps,
+        total_steps=None if args.constant_lr or args.steps == 0 else args.steps,
+        head=head,
     )
+    if head is not None:
+        head.mean.copy_(trained_mean)  # the run's own read-out, offset included
     del frames
     names = NAMES.get(task, [f"pos{k}" for k in range(5)])
     print(
@@ -107,8 +131,9 @@ def main() -> None:
     floor = per_position_mm((pt.head.mean - pt.target[torch.from_numpy(pt.test_rows)]) / 10.0)
     print(f"{'mean predictor, held-out':>30}", "  ".join(f"{v:11.1f}" for v in floor))
     t0 = time.perf_counter()
-    for step in range(1, args.steps + 1):
-        pt.step()
+    for step in range(0 if args.from_run else 1, args.steps + 1):
+        if step > 0:
+            pt.step()
         if step % args.eval_every == 0 or step == args.steps:
             rate = step / (time.perf_counter() - t0)
             for label, rows, med in (
