@@ -218,6 +218,9 @@ def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demo
     assert train_main([*full, "--state-readout", "--encoder", "mv_qagg"]) == 2
     assert "needs a fused encoder" in capsys.readouterr().err
     assert train_main([*full, "--state-readout", "--pretrain-keypoints", "1.0", "--freeze-encoder"]) == 0
+    # a run on a subset of the recorded views gets the keypoint labels of its own views only
+    one = [*full, "--state-readout", "--pretrain-keypoints", "1.0", "--encoder", "sv_shoulder"]
+    assert train_main([*one, "--views", "shoulder", "--run-name", "ro_one"]) == 0
     ck = torch.load(tmp_path / "ro" / "checkpoint.pt", weights_only=False)
     q, t1 = ck["learner"]["q"], ck["learner"]["target1"]
     # the read-out estimates the 16 numbers of Stacking I's state; towers and read-out stayed as
