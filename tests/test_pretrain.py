@@ -165,6 +165,9 @@ def test_keypoint_labels_lie_on_the_blocks_in_every_view(paired_demos, tmp_path)
         assert blue or orange, (v, block, (r, g, b))
     x, y = (kp[0, 2, 2] / KEYPOINT_SCALE * 64).astype(int)
     assert not (img[2, y, x, 2] - img[2, y, x, 0] > 50)  # hidden: the wall's colour
+    # labels for a subset of the cameras are those cameras' labels, in the order asked
+    (sub,) = paired_keypoints(rgb, states, ["right", "shoulder"])
+    np.testing.assert_array_equal(sub, kp[:, [2, 0]])
     # a state that is not what its seed's reset gives is refused
     moved = [states[0].copy()]
     moved[0][0, 4] += 0.05
@@ -172,15 +175,20 @@ def test_keypoint_labels_lie_on_the_blocks_in_every_view(paired_demos, tmp_path)
         paired_keypoints(rgb, moved)
 
 
-def test_mv_train_pretrains_then_freezes_the_encoder(paired_demos, tmp_path, capsys):
-    args = [
+def small_run(paired_demos, tmp_path, name: str) -> list[str]:
+    """mv-train arguments of a tiny Stacking I run on the paired demonstrations' images."""
+    return [
         "--task", TASK, "--encoder", "mv_towers", "--resolution", "16", "--num-envs", "1",
         "--embed-dim", "16", "--channels", "8", "--eval-episodes", "1", "--no-progress",
         "--learner.batch-size", "8", "--learning-starts", "8", "--cem.num-samples", "8",
         "--cem.num-elites", "2", "--act-cem-samples", "8", "--no-tensorboard",
-        "--demo-dir", str(paired_demos / "rgb"), "--output-dir", str(tmp_path), "--run-name", "r",
+        "--demo-dir", str(paired_demos / "rgb"), "--output-dir", str(tmp_path), "--run-name", name,
         "--offline-updates", "5", "--total-env-steps", "1",
     ]  # fmt: skip
+
+
+def test_mv_train_pretrains_then_freezes_the_encoder(paired_demos, tmp_path, capsys):
+    args = small_run(paired_demos, tmp_path, "r")
     assert train_main(args + ["--freeze-encoder"]) == 2
     assert "freeze_encoder keeps a pretrained encoder fixed" in capsys.readouterr().err
     assert train_main(args + ["--pretrain-updates", "10"]) == 2
@@ -204,14 +212,7 @@ def test_mv_train_pretrains_then_freezes_the_encoder(paired_demos, tmp_path, cap
 def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demos, tmp_path, capsys):
     from mv_maniskill.cli.evaluate import main as eval_main
 
-    args = [
-        "--task", TASK, "--encoder", "mv_towers", "--resolution", "16", "--num-envs", "1",
-        "--embed-dim", "16", "--channels", "8", "--eval-episodes", "1", "--no-progress",
-        "--learner.batch-size", "8", "--learning-starts", "8", "--cem.num-samples", "8",
-        "--cem.num-elites", "2", "--act-cem-samples", "8", "--no-tensorboard",
-        "--demo-dir", str(paired_demos / "rgb"), "--output-dir", str(tmp_path), "--run-name", "ro",
-        "--offline-updates", "5", "--total-env-steps", "1",
-    ]  # fmt: skip
+    args = small_run(paired_demos, tmp_path, "ro")
     assert train_main(args + ["--state-readout"]) == 2
     assert "state_readout reads a pretrained estimate" in capsys.readouterr().err
     full = args + ["--pretrain-updates", "10", "--pretrain-state-dir", str(paired_demos / "state")]

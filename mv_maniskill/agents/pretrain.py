@@ -51,18 +51,24 @@ def state_positions(state: np.ndarray) -> np.ndarray:
     return state[:, 1 : 1 + 3 * p].reshape(len(state), p, 3)
 
 
-def paired_keypoints(images: EpisodeDir, states: Sequence[np.ndarray]) -> list[np.ndarray]:
+def paired_keypoints(
+    images: EpisodeDir, states: Sequence[np.ndarray], views: Sequence[str] | None = None
+) -> list[np.ndarray]:
     """Per-view 2-D labels for the first ``len(states)`` episodes of ``images``: where each position
     of the state (:func:`state_positions`) lies in each camera's image, (T+1, V, P, 2) as (x right,
-    y down) in units of :data:`KEYPOINT_SCALE` across the image.
+    y down) in units of :data:`KEYPOINT_SCALE` across the image. ``views``: the cameras to label, in
+    that order (as the replay selects them); default every camera of the folder.
 
     The cameras of an episode are those its reset seed draws (per-env episode RNG), recomputed with
     no rendering (:func:`mv_maniskill.framing.episode_cameras`); an episode whose reset no longer gives
     the recorded state (recorded by an older version of the tasks) raises ``ValueError``.
     """
+    from mv_maniskill import interface
     from mv_maniskill.framing import episode_cameras, project
 
     meta = images.meta
+    cams = tuple(meta.get("cameras", interface.CAMERAS))
+    view_idx = interface.camera_indices(list(views if views is not None else cams), cams)
     idx = images.indices()[: len(states)]
     seeds = [int(images.read(i, ("seed",))["seed"]) for i in idx]
     ks, es, first = episode_cameras(meta["task"], seeds, meta["cameras"], int(meta["resolution"]))
@@ -76,7 +82,7 @@ def paired_keypoints(images: EpisodeDir, states: Sequence[np.ndarray]) -> list[n
         pos = state_positions(np.asarray(st, np.float64)).reshape(-1, 3)
         uv = np.stack([project(k, e, pos) for k, e in zip(ks[j], es[j])], 1)  # (T+1 * P, V, 2)
         uv = uv.reshape(len(st), -1, len(ks[j]), 2).transpose(0, 2, 1, 3)
-        out.append((uv / float(meta["resolution"]) * KEYPOINT_SCALE).astype(np.float32))
+        out.append((uv[:, view_idx] / float(meta["resolution"]) * KEYPOINT_SCALE).astype(np.float32))
     return out
 
 

@@ -692,12 +692,8 @@ class Trainer:
         try:
             images = EpisodeDir(cfg.demo_dir)
             states = paired_states(images, EpisodeDir(cfg.pretrain_state_dir))
-            keypoints = None
-            if cfg.pretrain_keypoints > 0:
-                # the replay holds only the run's views, in the run's order: so must the labels
-                cams = list(images.meta.get("cameras", interface.CAMERAS))
-                idx = [cams.index(v) for v in cfg.views]
-                keypoints = [k[:, idx] for k in paired_keypoints(images, states)]
+            # the replay holds only the run's views, in the run's order: so do the labels
+            keypoints = paired_keypoints(images, states, cfg.views) if cfg.pretrain_keypoints > 0 else None
         except (FileNotFoundError, ValueError) as e:
             raise UsageError(f"pretrain_state_dir: {e}") from None
         readout = cfg.state_readout
