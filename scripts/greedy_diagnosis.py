@@ -92,7 +92,8 @@ def main() -> None:
     args = p.parse_args()
 
     from mv_maniskill.agents.collect import QPolicy, select_views
-    from mv_maniskill.cli.evaluate import acting_cem, load_run
+    from mv_maniskill.agents.trainer import load_run
+    from mv_maniskill.cli.evaluate import acting_cem
     from mv_maniskill.envs import make_env
 
     cfg, qnet, _, env_steps = load_run(args.run)

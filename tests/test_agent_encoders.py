@@ -14,6 +14,7 @@ from mv_maniskill.agents.encoders import (
     make_encoder,
     sample_view_masks,
 )
+from mv_maniskill.agents.networks import TOWERS
 
 IMAGE_ENCODERS = [n for n in ENCODERS if n not in PRIVILEGED_ENCODERS]
 
@@ -54,7 +55,7 @@ def tower_views(name: str, tower: str, v: int) -> set[int]:
     return {0}
 
 
-@pytest.mark.parametrize("tower", ["strided", "spatial_softmax"])
+@pytest.mark.parametrize("tower", list(TOWERS))
 @pytest.mark.parametrize("name", IMAGE_ENCODERS)
 def test_shapes_and_gradients_for_every_view_subset(name, tower):
     v = 1 if name in SINGLE_VIEW_ENCODERS else 3

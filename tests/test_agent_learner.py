@@ -99,3 +99,28 @@ def test_updates_reduce_loss_on_fixed_batch(tmp_path):
     for _ in range(30):
         last = learner.update(batch)["losses/td"]
     assert last < first
+
+
+def test_a_frozen_dropout_encoder_sees_every_view_in_updates(tmp_path):
+    # mv_dropout draws a random view subset per sample in training mode; once frozen it is a fixed
+    # function: the online network's update sees the same all-view embedding as the target networks
+    demos = record_demos(tmp_path / "demos", 4, seed=5)
+    learner, replay = make(0, demos)
+    batch = replay.sample(16)
+    seen: list[torch.Tensor] = []
+    enc = learner.q.encoder
+    enc.register_forward_hook(lambda m, args, out: seen.append(out[0].detach().clone()))
+    obs = obs_to_tensors(batch["obs"], learner.device, False)
+    learner.config.augment_pad = 0  # the same images in every update
+    learner.update(batch)
+    with torch.no_grad():
+        enc.eval()
+        full = enc(obs["rgb"], None)[0]
+        enc.train()
+        assert not torch.allclose(enc(obs["rgb"], None)[0], full, atol=1e-5)  # trained: views dropped
+    learner.freeze([enc])
+    before = {k: v.clone() for k, v in enc.state_dict().items()}
+    learner.update(batch)
+    torch.testing.assert_close(seen[-1], full, rtol=0, atol=1e-5)
+    assert all(torch.equal(before[k], v) for k, v in enc.state_dict().items())
+    assert learner.q.training is False and not any(p.requires_grad for p in enc.parameters())

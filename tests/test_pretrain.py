@@ -232,6 +232,23 @@ def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demo
     assert any(not torch.equal(q[k], t1[k]) for k in q if k.startswith("encoder.mlp."))
     rows = (tmp_path / "ro" / "metrics.csv").read_text().splitlines()
     assert any(",pretrain/heldout_keypoint_px," in r for r in rows)
+    # a second Q-learning run starts from that pretrained estimator without pretraining again
+    reuse = [*args, "--state-readout", "--freeze-encoder", "--seed", "1"]
+    assert train_main([*reuse, "--run-name", "bad", "--pretrained-from", str(tmp_path)]) == 2
+    assert "holds no checkpoint.pt" in capsys.readouterr().err
+    assert train_main([*full, "--state-readout", "--pretrained-from", str(tmp_path / "ro")]) == 2
+    assert "pass one of them" in capsys.readouterr().err
+    assert (
+        train_main(
+            [*reuse, "--embed-dim", "8", "--run-name", "bad", "--pretrained-from", str(tmp_path / "ro")]
+        )
+        == 2
+    )
+    assert "has another encoder: embed_dim (16 there, 8 here)" in capsys.readouterr().err
+    assert train_main([*reuse, "--run-name", "ro2", "--pretrained-from", str(tmp_path / "ro")]) == 0
+    q2 = torch.load(tmp_path / "ro2" / "checkpoint.pt", weights_only=False)["learner"]["q"]
+    assert all(torch.equal(q2[k], q[k]) for k in fixed)
+    assert any(not torch.equal(q2[k], q[k]) for k in q if k.startswith("heads."))  # its own Q-learning
     capsys.readouterr()
     out = tmp_path / "eval"
     assert eval_main(["--run", str(tmp_path / "ro"), "--episodes", "1", "--num-envs", "1",

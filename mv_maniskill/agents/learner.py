@@ -18,7 +18,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from mv_maniskill.agents.augment import random_shift
 from mv_maniskill.agents.cem import CEMSampler
@@ -130,12 +130,22 @@ class Learner:
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=self.config.lr)
         self.generator = torch.Generator().manual_seed(seed)
         self.updates = 0
+        self.frozen: list[nn.Module] = []
         self.precision = self.config.precision
         if self.precision == "bfloat16" and not bf16_supported(self.device):
             warnings.warn(
                 f"bfloat16 is not supported natively on {self.device}; the learner uses float32", stacklevel=2
             )
             self.precision = "float32"
+
+    def freeze(self, parts: list[nn.Module]) -> None:
+        """Keep ``parts`` of the online network fixed: no gradient, and in eval mode during updates
+        too, so a frozen ``mv_dropout`` estimator sees every view as the target networks do (its view
+        dropout would otherwise feed the Q-head estimates from random view subsets in training only)."""
+        for part in parts:
+            part.requires_grad_(False)
+            part.eval()
+        self.frozen = list(parts)
 
     def batch_to_tensors(self, batch: dict[str, Any]) -> dict[str, Any]:
         d, depth = self.device, self.q.uses_depth
@@ -175,6 +185,8 @@ class Learner:
             b.get("mc_return") if c.mc_bound else None,
         )
         self.q.train()
+        for part in self.frozen:
+            part.eval()
         state = self.q.encode(obs)
         actions = b["action"][:, None]
         if c.conservative_weight > 0:

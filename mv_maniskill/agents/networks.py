@@ -107,6 +107,9 @@ class SpatialSoftmaxTower(nn.Module):
     16 pixels. About 5.6 MMAC per image at 64x64 with 32 channels.
     """
 
+    REFINE: tuple[int, ...] = ()
+    """Stride-1 3x3 convs after each stride-2 conv (none here; see :class:`DeepSpatialSoftmaxTower`)."""
+
     def __init__(
         self,
         in_channels: int,
@@ -121,6 +124,8 @@ class SpatialSoftmaxTower(nn.Module):
         size, k = resolution, 0
         while size > max(4, resolution // 4):
             layers += [nn.Conv2d(in_channels if k == 0 else channels, channels, 3, 2, 1), nn.ReLU()]
+            for _ in range(self.REFINE[k] if k < len(self.REFINE) else 0):
+                layers += [nn.Conv2d(channels, channels, 3, 1, 1), nn.ReLU()]
             size, k = math.ceil(size / 2), k + 1
         layers.append(nn.Conv2d(in_channels if k == 0 else channels, channels, 3, 1, 1))
         self.conv = nn.Sequential(*layers)
@@ -140,7 +145,22 @@ class SpatialSoftmaxTower(nn.Module):
         return self.fc(self.keypoints(x).flatten(1))
 
 
-TOWERS: dict[str, type[nn.Module]] = {"strided": ConvTower, "spatial_softmax": SpatialSoftmaxTower}
+class DeepSpatialSoftmaxTower(SpatialSoftmaxTower):
+    """:class:`SpatialSoftmaxTower` with three more 3x3 stride-1 convs: one at half the resolution,
+    two at a quarter (at 64x64: 6 conv layers, a receptive field of 35 instead of 15 pixels, about
+    19.7 MMAC per image with 32 channels; a training step of batch 64 x 3 views took 1.9x as long on
+    this project's CPU, ``python scripts/bench_agent.py``). A frozen spatial-softmax estimator's error
+    was the same on training and held-out frames (13 mm RMSE of the tool): too little capacity, not
+    too little data."""
+
+    REFINE = (1, 2)
+
+
+TOWERS: dict[str, type[nn.Module]] = {
+    "strided": ConvTower,
+    "spatial_softmax": SpatialSoftmaxTower,
+    "deep_spatial_softmax": DeepSpatialSoftmaxTower,
+}
 """Per-view convolutional towers by name (``--tower``)."""
 
 MERGES = ("add", "concat")

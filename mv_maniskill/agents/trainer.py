@@ -138,6 +138,11 @@ class TrainConfig:
     pretrain_updates: int = 0
     """Supervised steps (batch 64, Adam 1e-3) training the image encoder to regress the state of the
     demonstration frames from their images before the offline phase; 0: none (the paper)."""
+    pretrained_from: Path | None = None
+    """Run folder of an earlier run with pretrain_updates whose encoder (and state read-out) this run
+    starts from instead of pretraining again (one pretraining, several Q-learning runs): its encoder,
+    tower, views, resolution, embed_dim, channels and state_readout must be this run's. The weights
+    are those of its checkpoint (the pretrained ones where that run froze its encoder)."""
     freeze_encoder: bool = False
     """Keep the pretrained encoder fixed during Q-learning (only the Q-head learns; with
     state_readout, the read-out's MLP and the Q-head)."""
@@ -187,6 +192,11 @@ class TrainConfig:
         return "rgb+depth" if self.uses_depth else "rgb"
 
     @property
+    def pretrains(self) -> bool:
+        """Whether the encoder starts pretrained (here, or in the run ``pretrained_from`` names)."""
+        return self.pretrain_updates > 0 or self.pretrained_from is not None
+
+    @property
     def uses_depth(self) -> bool:
         return self.encoder in ENCODERS and ENCODERS[self.encoder].uses_depth
 
@@ -227,15 +237,29 @@ class TrainConfig:
                 raise UsageError(
                     f"pretrain_state_dir: {self.pretrain_state_dir} is not an episode folder (no meta.json)"
                 )
+        if self.pretrained_from is not None:
+            if self.pretrain_updates > 0:
+                raise UsageError(
+                    "pretrain_updates and pretrained_from both give the encoder; pass one of them"
+                )
+            if not (Path(self.pretrained_from) / "checkpoint.pt").exists():
+                raise UsageError(
+                    f"pretrained_from: {self.pretrained_from} holds no checkpoint.pt; pass a run folder of mv-train"
+                )
         if self.pretrain_keypoints < 0:
             raise UsageError(f"pretrain_keypoints must be at least 0, got {self.pretrain_keypoints}")
-        if (self.pretrain_keypoints > 0 or self.state_readout) and self.pretrain_updates == 0:
-            what = "state_readout reads a pretrained estimate" if self.state_readout else "pretrain_keypoints"
-            raise UsageError(f"{what}; set pretrain_updates too")
+        if self.pretrain_keypoints > 0 and self.pretrain_updates == 0:
+            raise UsageError("pretrain_keypoints weighs labels of pretraining; set pretrain_updates too")
+        if self.state_readout and not self.pretrains:
+            raise UsageError(
+                "state_readout reads a pretrained estimate; set pretrain_updates (or pretrained_from) too"
+            )
         if self.state_readout and self.encoder == "mv_qagg":
             raise UsageError("state_readout needs a fused encoder; mv_qagg keeps one Q-head per view")
-        if self.freeze_encoder and self.pretrain_updates == 0:
-            raise UsageError("freeze_encoder keeps a pretrained encoder fixed; set pretrain_updates too")
+        if self.freeze_encoder and not self.pretrains:
+            raise UsageError(
+                "freeze_encoder keeps a pretrained encoder fixed; set pretrain_updates (or pretrained_from) too"
+            )
         if self.act_cem_samples is not None and self.act_cem_samples < self.cem.num_elites:
             raise UsageError(
                 f"act_cem_samples must be at least cem.num_elites={self.cem.num_elites}, got {self.act_cem_samples}"
@@ -493,6 +517,43 @@ def config_mismatch(
     return out
 
 
+def load_run(run: Path):
+    """``(train config, Q-network with the run's latest weights, the checkpoint's raw config dict, its
+    env steps)`` of a run folder."""
+    path = run / "checkpoint.pt" if run.is_dir() else run
+    if not path.exists():
+        raise FileNotFoundError(f"no checkpoint at {path}; pass a run folder written by mv-train")
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(ckpt, dict) or "config" not in ckpt or "learner" not in ckpt:
+        raise ValueError(f"{path} is not an mv-train checkpoint (it lacks config and learner state)")
+    c = ckpt["config"]
+    cfg = TrainConfig(
+        cem=CEMConfig(**c.get("cem", {})),
+        act_cem_samples=c.get("act_cem_samples"),  # runs from before it act with their cem
+        task=c["task"],
+        encoder=c["encoder"],
+        views=tuple(c["views"]),
+        resolution=c["resolution"],
+        embed_dim=c["embed_dim"],
+        channels=c["channels"],
+        layer_norm=c.get("layer_norm", False),  # runs from before LayerNorm existed have none
+        head_merge=c.get("head_merge", "add"),
+        action_features=c.get("action_features", "raw"),  # runs from before canonical features
+        tower=c.get("tower", "strided"),  # runs from before the tower choice
+        state_readout=c.get("state_readout", False),  # runs from before the state read-out
+    )
+    weights = ckpt["learner"]["q"]
+    state_dim = int(weights["encoder.mlp.0.weight"].shape[1]) if "encoder.mlp.0.weight" in weights else None
+    qnet = cfg.build_qnetwork(state_dim)
+    try:
+        qnet.load_state_dict(ckpt["learner"]["q"])
+    except RuntimeError as e:
+        raise ValueError(
+            f"checkpoint weights do not match encoder {cfg.encoder}: {str(e).splitlines()[0]}"
+        ) from None
+    return cfg, qnet, c, int(ckpt.get("env_steps", 0))
+
+
 # -- training --------------------------------------------------------------------------------------
 class Trainer:
     """The training loop of one run folder: collect, update, evaluate, checkpoint."""
@@ -587,12 +648,49 @@ class Trainer:
 
     def readout_dim(self) -> int:
         """Size of the state a state read-out estimates: that of the pretraining labels."""
+        if self.cfg.pretrained_from is not None:
+            return int(self.pretrained_source().encoder.readout.linear.weight.shape[0])
         try:
             labels = EpisodeDir(self.cfg.pretrain_state_dir)
             first = labels.indices()[0]
             return int(labels.read(first, ("state",))["state"].shape[1])
         except (FileNotFoundError, IndexError, KeyError, ValueError) as e:
             raise UsageError(f"pretrain_state_dir: no state episode to size the read-out ({e})") from None
+
+    def pretrained_source(self):
+        """The Q-network of the run ``pretrained_from`` names, checked against this run's encoder."""
+        if getattr(self, "_source", None) is None:
+            cfg, path = self.cfg, Path(self.cfg.pretrained_from)
+            try:
+                src, qnet, raw, _ = load_run(path)
+            except (FileNotFoundError, ValueError) as e:
+                raise UsageError(f"pretrained_from: {e}") from None
+            if not raw.get("pretrain_updates", 0) and not raw.get("pretrained_from"):
+                raise UsageError(f"pretrained_from: {path} was not pretrained (its pretrain_updates is 0)")
+            fields = ("encoder", "tower", "views", "resolution", "embed_dim", "channels", "state_readout")
+            diff = [
+                f"{k} ({getattr(src, k)!r} there, {getattr(cfg, k)!r} here)"
+                for k in fields
+                if getattr(src, k) != getattr(cfg, k)
+            ]
+            if diff:
+                raise UsageError(f"pretrained_from: {path} has another encoder: {'; '.join(diff)}")
+            self._source = qnet
+        return self._source
+
+    def load_pretrained(self) -> None:
+        """Start from the encoder (and read-out) of the run ``pretrained_from`` names."""
+        t0 = time.time()
+        src = self.pretrained_source().encoder
+        parts = src.pretrained_parts() if hasattr(src, "pretrained_parts") else [src]
+        for mine, theirs in zip(self.pretrained_parts(), parts, strict=True):
+            mine.load_state_dict(theirs.state_dict())
+        self.learner.sync_targets()
+        if self.cfg.freeze_encoder:
+            self.learner.freeze(self.pretrained_parts())
+        self.pretrained = True
+        self.log.log(self.env_steps, self.learner.updates, {"time/pretrain_s": time.time() - t0})
+        self.checkpoint()
 
     def pretrained_parts(self) -> list[torch.nn.Module]:
         """What pretraining trains and ``freeze_encoder`` keeps fixed."""
@@ -635,8 +733,7 @@ class Trainer:
         self.learner.load_state_dict(ckpt["learner"])
         self.pretrained = bool(ckpt.get("pretrained", False))
         if self.pretrained and self.cfg.freeze_encoder:
-            for part in self.pretrained_parts():
-                part.requires_grad_(False)
+            self.learner.freeze(self.pretrained_parts())
         if "collector" in ckpt:
             self.collector_state = ckpt["collector"]
         else:  # checkpoints from before Collector.state_dict
@@ -728,8 +825,7 @@ class Trainer:
         )
         self.learner.sync_targets()
         if cfg.freeze_encoder:
-            for part in self.pretrained_parts():
-                part.requires_grad_(False)
+            self.learner.freeze(self.pretrained_parts())
         self.pretrained = True
         report(result, time.time() - t0)
         self.checkpoint()
@@ -775,7 +871,9 @@ class Trainer:
         bar = tqdm(
             total=cfg.total_env_steps, initial=self.env_steps, disable=not cfg.progress, dynamic_ncols=True
         )
-        if cfg.pretrain_updates > 0 and not self.pretrained:
+        if cfg.pretrained_from is not None and not self.pretrained:
+            self.load_pretrained()
+        elif cfg.pretrain_updates > 0 and not self.pretrained:
             self.pretrain()
         if self.learner.updates < cfg.offline_updates:
             self.offline_phase()

@@ -25,6 +25,7 @@ import torch
 import tyro
 from tqdm import tqdm
 
+from mv_maniskill.agents.trainer import load_run
 from mv_maniskill.interface import EVAL_SEED
 
 
@@ -87,46 +88,6 @@ def parse_subsets(names: tuple[str, ...], views: tuple[str, ...]) -> list[tuple[
             )
         out.append(tuple(v for v in views if v in cams))
     return out
-
-
-def load_run(run: Path):
-    """``(train config, Q-network with the run's latest weights, the checkpoint's raw config dict, its
-    env steps)`` of a run folder."""
-    from mv_maniskill.agents.cem import CEMConfig
-    from mv_maniskill.agents.trainer import TrainConfig
-
-    path = run / "checkpoint.pt" if run.is_dir() else run
-    if not path.exists():
-        raise FileNotFoundError(f"no checkpoint at {path}; pass a run folder written by mv-train")
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    if not isinstance(ckpt, dict) or "config" not in ckpt or "learner" not in ckpt:
-        raise ValueError(f"{path} is not an mv-train checkpoint (it lacks config and learner state)")
-    c = ckpt["config"]
-    cfg = TrainConfig(
-        cem=CEMConfig(**c.get("cem", {})),
-        act_cem_samples=c.get("act_cem_samples"),  # runs from before it act with their cem
-        task=c["task"],
-        encoder=c["encoder"],
-        views=tuple(c["views"]),
-        resolution=c["resolution"],
-        embed_dim=c["embed_dim"],
-        channels=c["channels"],
-        layer_norm=c.get("layer_norm", False),  # runs from before LayerNorm existed have none
-        head_merge=c.get("head_merge", "add"),
-        action_features=c.get("action_features", "raw"),  # runs from before canonical features
-        tower=c.get("tower", "strided"),  # runs from before the tower choice
-        state_readout=c.get("state_readout", False),  # runs from before the state read-out
-    )
-    weights = ckpt["learner"]["q"]
-    state_dim = int(weights["encoder.mlp.0.weight"].shape[1]) if "encoder.mlp.0.weight" in weights else None
-    qnet = cfg.build_qnetwork(state_dim)
-    try:
-        qnet.load_state_dict(ckpt["learner"]["q"])
-    except RuntimeError as e:
-        raise ValueError(
-            f"checkpoint weights do not match encoder {cfg.encoder}: {str(e).splitlines()[0]}"
-        ) from None
-    return cfg, qnet, c, int(ckpt.get("env_steps", 0))
 
 
 def acting_cem(tcfg, samples: int | None = None, iterations: int | None = None):
