@@ -172,3 +172,25 @@ def test_dropout_only_in_training_mode():
     x = qnet(obs, a)
     torch.manual_seed(1)
     assert not torch.allclose(x, qnet(obs, a))
+
+
+@pytest.mark.parametrize("encoder", ["mv_towers", "mv_dropout"])
+def test_view_mlp_readout_ignores_masked_views_and_matches_the_linear_one_in_shape(encoder):
+    torch.manual_seed(0)
+    qnet = build_qnetwork(
+        encoder, 3, RES, embed_dim=16, channels=8, state_dim=16, state_readout=True, readout_head="view_mlp"
+    ).eval()
+    enc = qnet.encoder
+    obs = obs_batch(8, 3, False)
+    other = obs["rgb"].clone()
+    other[:, 1] = 255 - other[:, 1]  # another image in the left view
+    keep = torch.tensor([True, False, True]).expand(8, 3)
+    with torch.no_grad():
+        est = enc.estimate(obs["rgb"], keep)
+        assert est.shape == (8, 16)
+        torch.testing.assert_close(enc.estimate(other, keep), est)  # the masked view is not read
+        assert not torch.allclose(enc.estimate(other), enc.estimate(obs["rgb"]))  # an unmasked one is
+    linear = build_qnetwork(encoder, 3, RES, embed_dim=16, channels=8, state_dim=16, state_readout=True)
+    assert linear.encoder.readout.out_features == enc.readout.out_features == 16
+    with pytest.raises(ValueError, match="valid heads are linear, view_mlp"):
+        build_qnetwork(encoder, 3, RES, embed_dim=16, state_dim=16, state_readout=True, readout_head="x")

@@ -249,6 +249,15 @@ def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demo
     q2 = torch.load(tmp_path / "ro2" / "checkpoint.pt", weights_only=False)["learner"]["q"]
     assert all(torch.equal(q2[k], q[k]) for k in fixed)
     assert any(not torch.equal(q2[k], q[k]) for k in q if k.startswith("heads."))  # its own Q-learning
+    # the per-view MLP read-out trains in pretraining and loads back with its run
+    assert train_main([*full, "--state-readout", "--readout-head", "view_mlp", "--run-name", "ro_mlp"]) == 0
+    from mv_maniskill.agents.trainer import load_run
+
+    cfg_mlp, qnet_mlp, _, _ = load_run(tmp_path / "ro_mlp")
+    assert cfg_mlp.readout_head == "view_mlp" and qnet_mlp.encoder.readout.per_view
+    assert qnet_mlp.encoder.readout.net[0].weight.shape == (512, 3 * (16 + 1))
+    assert train_main([*reuse, "--run-name", "bad", "--pretrained-from", str(tmp_path / "ro_mlp")]) == 2
+    assert "readout_head ('view_mlp' there, 'linear' here)" in capsys.readouterr().err
     capsys.readouterr()
     out = tmp_path / "eval"
     assert eval_main(["--run", str(tmp_path / "ro"), "--episodes", "1", "--num-envs", "1",

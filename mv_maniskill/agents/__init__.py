@@ -28,14 +28,16 @@ def build_qnetwork(
     action_features: str = "raw",
     tower: str = "strided",
     state_readout: bool = False,
+    readout_head: str = "linear",
 ) -> QNetwork:
     """The Q-network with the encoder registered as ``encoder`` (``state_dim`` for ``state_mlp``, and
-    with ``state_readout`` the size of the state its image encoder is read through)."""
+    with ``state_readout`` the size of the state its image encoder is read through, by a read-out
+    :data:`mv_maniskill.agents.encoders.READOUT_HEADS` names ``readout_head``)."""
     if state_readout:
         if state_dim is None:
             raise ValueError("a state read-out needs the size of the task's state (state_dim)")
         image = make_encoder(encoder, num_views, resolution, embed_dim, channels, tower=tower)
-        enc = StateReadoutEncoder(image, state_dim)
+        enc = StateReadoutEncoder(image, state_dim, readout_head)
     else:
         enc = make_encoder(
             encoder, num_views, resolution, embed_dim, channels, state_dim=state_dim, tower=tower

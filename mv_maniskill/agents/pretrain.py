@@ -215,9 +215,9 @@ class StatePretrainer:
         mean = self.target[torch.from_numpy(self.train_rows)].mean(0)
         if head is None:
             head = StateHead(encoder.embed_dim, self.target.shape[1])
-        if head.linear.out_features != self.target.shape[1]:
+        if head.out_features != self.target.shape[1]:
             raise ValueError(
-                f"the head reads out {head.linear.out_features} numbers, the states hold {self.target.shape[1]}"
+                f"the head reads out {head.out_features} numbers, the states hold {self.target.shape[1]}"
             )
         head.mean.copy_(mean)
         self.head = head.to(self.device)
@@ -253,11 +253,11 @@ class StatePretrainer:
         idx = torch.from_numpy(rows)
         (x,), shift = shift_with_offsets([self.images[idx]], self.augment_pad, self.generator)
         with autocast(self.precision, self.device):
-            if self.keypoints is None:
+            if self.keypoints is None and not self.head.per_view:
                 emb, w = self.encoder(x, None)
             else:
                 views = self.encoder.view_embeddings(x)
-                emb, w = self.pool(views)
+                emb, w = (views, self.view_mask(views)) if self.head.per_view else self.pool(views)
         err = self.head(emb, w) - self.target[idx]
         loss = torch.nn.functional.huber_loss(err, torch.zeros_like(err), delta=HUBER_DELTA, reduction="sum")
         if self.keypoints is not None:
@@ -281,12 +281,16 @@ class StatePretrainer:
         self.steps += 1
         return float(loss.detach())
 
+    def view_mask(self, views: Tensor) -> Tensor:
+        """(B, V) bool: the views the encoder fuses in its current mode (``mv_dropout``: a random
+        subset in training)."""
+        m = torch.ones(views.shape[:2], dtype=torch.bool, device=views.device)
+        return self.encoder.training_mask(m) if self.encoder.training else m
+
     def pool(self, views: Tensor) -> tuple[Tensor, Tensor]:
         """The fused embedding (B, 1, E) and weight of per-view embeddings, as the encoder's forward
         fuses them (the mean of its views; ``mv_dropout`` over a random subset in training)."""
-        m = torch.ones(views.shape[:2], dtype=torch.bool, device=views.device)
-        m = getattr(self.encoder, "training_mask", lambda m: m)(m) if self.encoder.training else m
-        mf = m.float()[..., None]
+        mf = self.view_mask(views).float()[..., None]
         pooled = (views * mf).sum(1, keepdim=True) / mf.sum(1, keepdim=True)
         return pooled, torch.ones(views.shape[0], 1, dtype=torch.bool, device=views.device)
 
@@ -314,7 +318,11 @@ class StatePretrainer:
         for k in range(0, len(rows), 256):
             r = torch.from_numpy(rows[k : k + 256])
             with autocast(self.precision, self.device):
-                emb, w = self.encoder(self.images[r], None)
+                if self.head.per_view:
+                    emb = self.encoder.view_embeddings(self.images[r])
+                    w = self.view_mask(emb)
+                else:
+                    emb, w = self.encoder(self.images[r], None)
             pred.append(self.head(emb, w))
         return (torch.cat(pred) - self.target[torch.from_numpy(rows)]) / STATE_SCALE
 

@@ -38,6 +38,7 @@ from mv_maniskill.agents.collect import Collector, ExplorationConfig, QPolicy, e
 from mv_maniskill.agents.encoders import (
     ENCODERS,
     PRIVILEGED_ENCODERS,
+    READOUT_HEADS,
     SINGLE_VIEW_ENCODERS,
     encoder_class,
 )
@@ -153,6 +154,9 @@ class TrainConfig:
     """The Q-network reads the images through the pretraining head's state estimate (the image
     encoder, a linear read-out to the D numbers of the state, then state_mlp's MLP), so Q-learning
     sees the positions the towers were trained to show. Needs pretrain_updates; images only at run time."""
+    readout_head: str = "linear"
+    """The state read-out of state_readout: linear (a linear map of the views' mean embedding) or
+    view_mlp (an MLP on every view's own embedding and the view mask, a non-linear triangulation)."""
     synthetic_demos: int = 300
     """Scripted demonstrations recorded for MVSynthetic-v0 when no demo_dir is given."""
     replay_episodes: int = 1_000
@@ -254,6 +258,10 @@ class TrainConfig:
             raise UsageError(
                 "state_readout reads a pretrained estimate; set pretrain_updates (or pretrained_from) too"
             )
+        if self.readout_head not in READOUT_HEADS:
+            raise UsageError(
+                f"unknown readout head {self.readout_head!r}; valid heads are {', '.join(READOUT_HEADS)}"
+            )
         if self.state_readout and self.encoder == "mv_qagg":
             raise UsageError("state_readout needs a fused encoder; mv_qagg keeps one Q-head per view")
         if self.freeze_encoder and not self.pretrains:
@@ -306,6 +314,7 @@ class TrainConfig:
             self.action_features,
             self.tower,
             self.state_readout,
+            self.readout_head,
         ).to(self.device)
 
     def to_dict(self) -> dict[str, Any]:
@@ -541,6 +550,7 @@ def load_run(run: Path):
         action_features=c.get("action_features", "raw"),  # runs from before canonical features
         tower=c.get("tower", "strided"),  # runs from before the tower choice
         state_readout=c.get("state_readout", False),  # runs from before the state read-out
+        readout_head=c.get("readout_head", "linear"),  # runs from before the read-out choice
     )
     weights = ckpt["learner"]["q"]
     state_dim = int(weights["encoder.mlp.0.weight"].shape[1]) if "encoder.mlp.0.weight" in weights else None
@@ -649,7 +659,7 @@ class Trainer:
     def readout_dim(self) -> int:
         """Size of the state a state read-out estimates: that of the pretraining labels."""
         if self.cfg.pretrained_from is not None:
-            return int(self.pretrained_source().encoder.readout.linear.weight.shape[0])
+            return self.pretrained_source().encoder.readout.out_features
         try:
             labels = EpisodeDir(self.cfg.pretrain_state_dir)
             first = labels.indices()[0]
@@ -667,7 +677,16 @@ class Trainer:
                 raise UsageError(f"pretrained_from: {e}") from None
             if not raw.get("pretrain_updates", 0) and not raw.get("pretrained_from"):
                 raise UsageError(f"pretrained_from: {path} was not pretrained (its pretrain_updates is 0)")
-            fields = ("encoder", "tower", "views", "resolution", "embed_dim", "channels", "state_readout")
+            fields = (
+                "encoder",
+                "tower",
+                "views",
+                "resolution",
+                "embed_dim",
+                "channels",
+                "state_readout",
+                "readout_head",
+            )
             diff = [
                 f"{k} ({getattr(src, k)!r} there, {getattr(cfg, k)!r} here)"
                 for k in fields
