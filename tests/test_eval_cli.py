@@ -89,3 +89,42 @@ def test_a_run_acting_with_its_own_cem_samples_is_evaluated_with_them(tmp_path, 
     assert row["cem_samples"] == "8"  # the run trained its targets with 16 and acted with 8
     assert train_main(TINY + ["--output-dir", str(tmp_path), "--act-cem-samples", "2"]) == 2
     assert "act_cem_samples must be at least cem.num_elites=4" in capsys.readouterr().err
+
+
+def test_an_interrupted_evaluation_redoes_only_its_unfinished_cells(run_dir, tmp_path, capsys):
+    args = ["--run", str(run_dir), "--episodes", "3", "--subsets", "left", "right", "--no-progress"]
+    assert main(args + ["--out", str(tmp_path)]) == 0
+    path = tmp_path / "eval_subsets.csv"
+    full = list(csv.DictReader(path.open()))
+    assert [r["views"] for r in full] == ["left", "right"] and len({r["checkpoint"] for r in full}) == 1
+    # killed after its first cell: the CSV holds that cell only
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(lines[:2]) + "\n")
+    capsys.readouterr()
+    assert main(args + ["--out", str(tmp_path)]) == 0
+    assert "reusing 1 finished cell(s)" in capsys.readouterr().out
+    again = list(csv.DictReader(path.open()))
+    assert again[0] == full[0]  # the very row, wall time included: not evaluated again
+    assert (
+        again[1]["views"] == "right" and again[1]["success"] == full[1]["success"]
+    )  # seeded: the same result
+    assert again[1]["wall_s"] != full[1]["wall_s"]  # this one ran again
+    # another episode count (or seed, CEM, checkpoint) is another cell
+    assert (
+        main(
+            [
+                "--run",
+                str(run_dir),
+                "--episodes",
+                "2",
+                "--subsets",
+                "left",
+                "--no-progress",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
+    (row,) = csv.DictReader(path.open())
+    assert row["episodes"] == "2" and row["wall_s"] != full[0]["wall_s"]

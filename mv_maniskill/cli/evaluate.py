@@ -7,13 +7,17 @@ Example::
 Loads ``checkpoint.pt`` of a run folder written by ``mv-train``, and for each non-empty subset of the
 views the agent was trained on (all views, each pair, each single view) runs greedy CEM episodes
 with the other views masked out (never replaced by blank images). Prints a Markdown table and writes
-``eval_subsets.csv`` and ``eval_subsets.png`` into the run folder (or ``--out``).
+``eval_subsets.csv`` and ``eval_subsets.png`` into the run folder (or ``--out``). The CSV is
+rewritten after every cell, and a cell already there for the same checkpoint (SHA-1), seed, episode
+count, backend and CEM settings is reused: a killed evaluation run again redoes only the cells it
+had not finished.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import io
 import itertools
 import time
@@ -101,6 +105,31 @@ def acting_cem(tcfg, samples: int | None = None, iterations: int | None = None):
     )
 
 
+def checkpoint_digest(path: Path) -> str:
+    """The first 12 hex digits of the SHA-1 of a checkpoint file: which weights a cell measured."""
+    return hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12]
+
+
+def read_rows(path: Path) -> list[dict[str, str]]:
+    """The rows of an ``eval_subsets.csv`` (none when it does not exist)."""
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def parse_row(r: dict[str, str]) -> dict:
+    """A row of ``eval_subsets.csv`` with its numbers as numbers."""
+    ints = {"num_views", "episodes", "cem_samples", "cem_iterations", "seed"}
+    out: dict = {}
+    for k, v in r.items():
+        try:
+            out[k] = int(v) if k in ints else (v if k in {"views", "checkpoint", "backend"} else float(v))
+        except (TypeError, ValueError):
+            out[k] = v
+    return out
+
+
 def run(cfg: EvalConfig) -> list[dict]:
     from mv_maniskill.agents.collect import QPolicy, evaluate
     from mv_maniskill.agents.trainer import make_envs
@@ -119,12 +148,45 @@ def run(cfg: EvalConfig) -> list[dict]:
         subsets = parse_subsets(cfg.subsets, tcfg.views)
     tcfg.backend = cfg.backend
     cem = acting_cem(tcfg, cfg.cem_samples, cfg.cem_iterations)
-    envs = make_envs(tcfg, min(cfg.num_envs, cfg.episodes))
-    rows = []
+    out = cfg.out or (cfg.run if cfg.run.is_dir() else cfg.run.parent)
+    out.mkdir(parents=True, exist_ok=True)
+    digest = checkpoint_digest(cfg.run / "checkpoint.pt" if cfg.run.is_dir() else cfg.run)
+    same = dict(
+        seed=str(cfg.seed),
+        checkpoint=digest,
+        backend=cfg.backend,
+        episodes=str(cfg.episodes),
+        cem_samples=str(cem.config.num_samples),
+        cem_iterations=str(cem.config.iterations),
+    )
+    done = {
+        r["views"]: parse_row(r)
+        for r in read_rows(out / "eval_subsets.csv")
+        if all(r.get(k) == v for k, v in same.items())
+    }
+    names = ["state" if tcfg.encoder in PRIVILEGED_ENCODERS else "+".join(sub) for sub in subsets]
+    if done:
+        print(
+            f"reusing {sum(n in done for n in names)} finished cell(s) of {out / 'eval_subsets.csv'} (same checkpoint, seed, episodes and CEM)"
+        )
+    rows: list[dict] = []
+
+    def save() -> None:  # after every cell: a killed evaluation keeps what it finished
+        cells = rows + [done[n] for n in names[len(rows) :] if n in done]
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, list(cells[0]), lineterminator="\n")
+        w.writeheader()
+        w.writerows(cells)
+        atomic_write_text(out / "eval_subsets.csv", buf.getvalue())
+
+    envs = make_envs(tcfg, min(cfg.num_envs, cfg.episodes)) if any(n not in done for n in names) else None
     try:
         bar = tqdm(subsets, desc="view subsets", disable=not cfg.progress)
-        for sub in bar:
+        for sub, name in zip(bar, names):
             bar.set_postfix_str("+".join(sub))
+            if name in done:
+                rows.append(done[name])
+                continue
             mask = [v in sub for v in tcfg.views]
             policy = QPolicy(qnet, cem, torch.Generator().manual_seed(cfg.seed), view_mask=mask)
             t = time.perf_counter()
@@ -136,7 +198,7 @@ def run(cfg: EvalConfig) -> list[dict]:
             lo, hi = wilson_interval(round(p * n), n)
             rows.append(
                 dict(
-                    views="state" if tcfg.encoder in PRIVILEGED_ENCODERS else "+".join(sub),
+                    views=name,
                     num_views=len(sub),
                     episodes=n,
                     success=p,
@@ -148,16 +210,16 @@ def run(cfg: EvalConfig) -> list[dict]:
                     wall_s=time.perf_counter() - t,
                     cem_samples=cem.config.num_samples,
                     cem_iterations=cem.config.iterations,
+                    seed=cfg.seed,
+                    checkpoint=digest,
+                    backend=cfg.backend,
                 )
             )
+            save()
     finally:
-        envs.close()
-    out = cfg.out or (cfg.run if cfg.run.is_dir() else cfg.run.parent)
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, list(rows[0]), lineterminator="\n")
-    w.writeheader()
-    w.writerows(rows)
-    atomic_write_text(out / "eval_subsets.csv", buf.getvalue())
+        if envs is not None:
+            envs.close()
+    save()
     _plot(
         rows,
         out / "eval_subsets.png",
