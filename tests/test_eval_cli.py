@@ -128,3 +128,18 @@ def test_an_interrupted_evaluation_redoes_only_its_unfinished_cells(run_dir, tmp
     )
     (row,) = csv.DictReader(path.open())
     assert row["episodes"] == "2" and row["wall_s"] != full[0]["wall_s"]
+
+
+def test_video_decodes_to_one_frame_per_observation_with_masked_views_grey(run_dir, tmp_path):
+    import imageio.v3 as iio
+
+    args = ["--run", str(run_dir), "--episodes", "1", "--subsets", "shoulder+right", "--no-progress"]
+    assert main(args + ["--video", "1", "--out", str(tmp_path)]) == 0
+    (row,) = csv.DictReader((tmp_path / "eval_subsets.csv").open())
+    frames = iio.imread(tmp_path / "videos" / "shoulder+right_0.mp4")
+    # one frame per observation (steps + 1); three 16-px views at 4x side by side above a 28-px text band
+    assert frames.shape == (round(float(row["mean_length"])) + 1, 64 + 28, 3 * 64, 3)
+    left = frames[0, 40:60, 64 + 20 : 64 + 44].astype(int)  # below the panel's label
+    assert abs(left.mean() - 128) < 6 and left.std() < 4  # the masked view: grey
+    assert abs(frames[0, 28:64, :64].astype(int).mean() - 128) > 20  # a kept view: the (dark) synthetic image
+    assert main(args + ["--video", "-1", "--out", str(tmp_path)]) == 2

@@ -297,9 +297,10 @@ def evaluate(
     num_episodes: int,
     use_depth: bool = False,
     seed: int = 0,
+    episodes_out: list[dict[str, np.ndarray]] | None = None,
 ) -> dict[str, float]:
     """Greedy success rate and return over ``num_episodes`` episodes (the first ones of each env, so
-    short episodes are not over-counted)."""
+    short episodes are not over-counted); ``episodes_out``: a list that receives those episodes."""
     col = Collector(envs, policy, view_idx, use_depth, None, seed)
     per_env = -(-num_episodes // envs.num_envs)
     counts = np.zeros(envs.num_envs, int)
@@ -310,6 +311,8 @@ def evaluate(
                 eps.append(ep)
                 counts[i] += 1
     eps = eps[:num_episodes]
+    if episodes_out is not None:
+        episodes_out.extend(eps)
     return {
         "eval/success": float(np.mean([e["success"] for e in eps])),
         "eval/return": float(np.mean([e["reward"].sum() for e in eps])),

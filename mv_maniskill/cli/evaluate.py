@@ -56,6 +56,12 @@ class EvalConfig:
     the Q-function more closely at a cost in time per step (``scripts/cem_regret.py`` measures both)."""
     cem_iterations: int | None = None
     """CEM iterations when acting (default: the run's own setting)."""
+    video: int = 0
+    """Greedy episodes per subset written as MP4 to OUT/videos/<subset>_<k>.mp4 (the views side by
+    side, masked views grey, step, gripper, command and outcome on the frame); cells are then
+    evaluated afresh, not reused."""
+    video_scale: int = 4
+    """Upscaling of the rendered views in the videos (nearest neighbour)."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -135,6 +141,10 @@ def run(cfg: EvalConfig) -> list[dict]:
     from mv_maniskill.agents.trainer import make_envs
     from mv_maniskill.data import atomic_write_bytes, atomic_write_text
 
+    if cfg.video < 0 or cfg.video_scale < 1:
+        raise ValueError(
+            f"video must be at least 0 and video_scale at least 1, got {cfg.video} and {cfg.video_scale}"
+        )
     if cfg.episodes < 1 or cfg.num_envs < 1:
         raise ValueError(f"episodes and num_envs must be at least 1, got {cfg.episodes} and {cfg.num_envs}")
     from mv_maniskill.agents.encoders import PRIVILEGED_ENCODERS
@@ -162,7 +172,7 @@ def run(cfg: EvalConfig) -> list[dict]:
     done = {
         r["views"]: parse_row(r)
         for r in read_rows(out / "eval_subsets.csv")
-        if all(r.get(k) == v for k, v in same.items())
+        if cfg.video == 0 and all(r.get(k) == v for k, v in same.items())
     }
     names = ["state" if tcfg.encoder in PRIVILEGED_ENCODERS else "+".join(sub) for sub in subsets]
     if done:
@@ -190,9 +200,23 @@ def run(cfg: EvalConfig) -> list[dict]:
             mask = [v in sub for v in tcfg.views]
             policy = QPolicy(qnet, cem, torch.Generator().manual_seed(cfg.seed), view_mask=mask)
             t = time.perf_counter()
+            eps: list[dict] = []
             m = evaluate(
-                envs, policy, list(range(len(tcfg.views))), cfg.episodes, tcfg.uses_depth, seed=cfg.seed
+                envs,
+                policy,
+                list(range(len(tcfg.views))),
+                cfg.episodes,
+                tcfg.uses_depth,
+                seed=cfg.seed,
+                episodes_out=eps,
             )
+            if cfg.video > 0 and tcfg.encoder not in PRIVILEGED_ENCODERS:
+                from mv_maniskill.video import episode_frames, write_video
+
+                (out / "videos").mkdir(exist_ok=True)
+                for k, ep in enumerate(eps[: cfg.video]):
+                    frames = episode_frames(ep, tcfg.views, mask, cfg.video_scale)
+                    write_video(frames, out / "videos" / f"{name}_{k}.mp4")
             n = int(m["eval/episodes"])
             p = m["eval/success"]
             lo, hi = wilson_interval(round(p * n), n)

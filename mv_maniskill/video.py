@@ -1,0 +1,84 @@
+"""Videos of recorded episodes: the agent's views side by side, masked views as grey panels.
+
+Built on ManiSkill's own video helpers (``tile_images``, ``put_text_on_image`` and
+``images_to_video``, which runs FFmpeg through imageio)::
+
+    from mv_maniskill.video import episode_frames, write_video
+    write_video(episode_frames(ep, ["shoulder", "left", "right"], keep=[True, False, True]), "out/ep0.mp4")
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+GREY = 128
+
+
+def command_name(action: np.ndarray) -> str:
+    """What an action commands, in words: terminate, close, open or move (displacement only)."""
+    if action[5] > 0.5:
+        return "terminate"
+    if action[4] > 0.5:
+        return "close"
+    if action[3] > 0.5:
+        return "open"
+    return "move"
+
+
+def episode_frames(
+    ep: dict[str, np.ndarray], cameras: Sequence[str], keep: Sequence[bool] | None = None, scale: int = 4
+) -> list[np.ndarray]:
+    """One frame per observation of an episode (T+1 frames for T actions): the views in ``cameras``
+    order at ``scale`` times the rendered resolution (nearest neighbour, so pixels stay pixels), a
+    view not in ``keep`` as a grey panel, and the step, the camera names, the gripper bit, the
+    command about to be sent and, on the last frame, the outcome written on it."""
+    from mani_skill.utils.visualization.misc import put_text_on_image
+
+    rgb = np.asarray(ep["rgb"])  # (T+1, V, H, W, 3)
+    if rgb.ndim != 5 or rgb.shape[1] != len(cameras):
+        raise ValueError(f"expected rgb (T+1, {len(cameras)}, H, W, 3), got {rgb.shape}")
+    if scale < 1:
+        raise ValueError(f"scale must be at least 1, got {scale}")
+    keep = [True] * len(cameras) if keep is None else list(keep)
+    actions, gripper = np.asarray(ep["action"]), np.asarray(ep["gripper"]).reshape(len(rgb), -1)[:, 0]
+    outcome = "success" if bool(ep["success"]) else "failure"
+    frames = []
+    for t in range(len(rgb)):
+        panels = []
+        for v, name in enumerate(cameras):
+            img = rgb[t, v].repeat(scale, 0).repeat(scale, 1) if keep[v] else None
+            if img is None:
+                h, w = rgb.shape[2] * scale, rgb.shape[3] * scale
+                img = np.full((h, w, 3), GREY, np.uint8)
+            panels.append(
+                put_text_on_image(np.ascontiguousarray(img), [name if keep[v] else f"{name} (masked)"])
+            )
+        frame = np.concatenate(panels, 1)
+        command = command_name(actions[t]) if t < len(actions) else outcome
+        band = np.zeros((28, frame.shape[1], 3), np.uint8)
+        text = (
+            f"step {t}/{len(actions)}   gripper {'closed' if gripper[t] > 0.5 else 'open'}   next: {command}"
+        )
+        if t == len(rgb) - 1:
+            text = f"step {t}/{len(actions)}   gripper {'closed' if gripper[t] > 0.5 else 'open'}   {outcome}"
+        frames.append(np.concatenate([frame, put_text_on_image(band, [text])], 0))
+    return frames
+
+
+def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: int = 5) -> Path:
+    """Encode ``frames`` (H, W, 3) uint8 as an MP4 at ``path`` (written to a temporary name, then
+    renamed, so a killed writer leaves no half file)."""
+    from mani_skill.utils.visualization.misc import images_to_video
+
+    path = Path(path)
+    if not frames:
+        raise ValueError("no frames to write")
+    tmp = path.with_name(f".{path.stem}.tmp")
+    # H.264 wants even sizes; ManiSkill's helper hands the frames to imageio's FFmpeg writer
+    frames = [f[: f.shape[0] // 2 * 2, : f.shape[1] // 2 * 2] for f in frames]
+    images_to_video(list(frames), str(path.parent), tmp.name, fps=fps, verbose=False, macro_block_size=1)
+    (path.parent / f"{tmp.name}.mp4").replace(path)
+    return path
