@@ -56,14 +56,17 @@ def camera_matrices(env) -> tuple[np.ndarray, np.ndarray]:
 
 
 @torch.no_grad()
-def episode_cameras(task: str, seeds, cameras, resolution: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def episode_cameras(
+    task: str, seeds, cameras, resolution: int, **env_kwargs
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The cameras of the episodes that reset ``task`` with ``seeds``: intrinsics (N, V, 3, 3),
     extrinsics (N, V, 3, 4), and the state observation right after each reset (N, D), so a caller
     can check that the scene is the one it recorded. No image is rendered (about 4 ms per seed): a
-    seed fixes its episode's camera noise, whatever ran before it (per-env episode RNG)."""
+    seed fixes its episode's camera noise, whatever ran before it (per-env episode RNG).
+    ``env_kwargs``: further task settings (``camera_noise``, ``bin_noise``)."""
     import gymnasium as gym
 
-    env = gym.make(task, obs_mode="state", cameras=tuple(cameras), resolution=resolution)
+    env = gym.make(task, obs_mode="state", cameras=tuple(cameras), resolution=resolution, **env_kwargs)
     try:
         ks, es, first = [], [], []
         for s in seeds:

@@ -322,9 +322,12 @@ class TrainConfig:
 
 
 # -- environments ----------------------------------------------------------------------------------
-def make_envs(cfg: TrainConfig, num_envs: int):
-    """The vector env of ``cfg.task`` rendering only the agent's views, at its resolution and obs mode."""
+def make_envs(cfg: TrainConfig, num_envs: int, **env_kwargs: Any):
+    """The vector env of ``cfg.task`` rendering only the agent's views, at its resolution and obs mode
+    (``env_kwargs``: further task settings, e.g. ``camera_noise`` and ``bin_noise`` for a drift test)."""
     if cfg.task == SYNTHETIC_TASK:
+        if env_kwargs:
+            raise UsageError(f"{SYNTHETIC_TASK} takes no task settings, got {', '.join(env_kwargs)}")
         from mv_maniskill.synthetic import make_synthetic_vec_env
 
         return make_synthetic_vec_env(
@@ -343,6 +346,7 @@ def make_envs(cfg: TrainConfig, num_envs: int):
             resolution=cfg.resolution,
             cameras=cfg.views,
             step_penalty=cfg.step_penalty,
+            **env_kwargs,
         )
     except (ValueError, KeyError) as e:
         raise UsageError(f"cannot make task {cfg.task!r}: {e}") from None

@@ -56,6 +56,11 @@ class EvalConfig:
     the Q-function more closely at a cost in time per step (``scripts/cem_regret.py`` measures both)."""
     cem_iterations: int | None = None
     """CEM iterations when acting (default: the run's own setting)."""
+    camera_noise: float | None = None
+    """Std of the per-episode noise on each camera's eye, look-at point and up vector at evaluation
+    (default: the task's 0.01, what training saw; larger values test drift beyond training)."""
+    bin_noise: float | None = None
+    """Scale of the bins' position noise at evaluation (default: the task's 1.0, the paper's ranges)."""
     video: int = 0
     """Greedy episodes per subset written as MP4 to OUT/videos/<subset>_<k>.mp4 (the views side by
     side, masked views grey, step, gripper, command and outcome on the frame); cells are then
@@ -130,7 +135,11 @@ def parse_row(r: dict[str, str]) -> dict:
     out: dict = {}
     for k, v in r.items():
         try:
-            out[k] = int(v) if k in ints else (v if k in {"views", "checkpoint", "backend"} else float(v))
+            out[k] = (
+                int(v)
+                if k in ints
+                else (v if k in {"views", "checkpoint", "backend", "camera_noise", "bin_noise"} else float(v))
+            )
         except (TypeError, ValueError):
             out[k] = v
     return out
@@ -168,6 +177,8 @@ def run(cfg: EvalConfig) -> list[dict]:
         episodes=str(cfg.episodes),
         cem_samples=str(cem.config.num_samples),
         cem_iterations=str(cem.config.iterations),
+        camera_noise="" if cfg.camera_noise is None else str(cfg.camera_noise),
+        bin_noise="" if cfg.bin_noise is None else str(cfg.bin_noise),
     )
     done = {
         r["views"]: parse_row(r)
@@ -189,7 +200,14 @@ def run(cfg: EvalConfig) -> list[dict]:
         w.writerows(cells)
         atomic_write_text(out / "eval_subsets.csv", buf.getvalue())
 
-    envs = make_envs(tcfg, min(cfg.num_envs, cfg.episodes)) if any(n not in done for n in names) else None
+    drift = {
+        k: v for k, v in (("camera_noise", cfg.camera_noise), ("bin_noise", cfg.bin_noise)) if v is not None
+    }
+    envs = (
+        make_envs(tcfg, min(cfg.num_envs, cfg.episodes), **drift)
+        if any(n not in done for n in names)
+        else None
+    )
     try:
         bar = tqdm(subsets, desc="view subsets", disable=not cfg.progress)
         for sub, name in zip(bar, names):
@@ -237,6 +255,8 @@ def run(cfg: EvalConfig) -> list[dict]:
                     seed=cfg.seed,
                     checkpoint=digest,
                     backend=cfg.backend,
+                    camera_noise=same["camera_noise"],
+                    bin_noise=same["bin_noise"],
                 )
             )
             save()
