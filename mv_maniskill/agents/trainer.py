@@ -598,6 +598,7 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.run_dir / "config.json", json.dumps(cfg.to_dict(), indent=2))
         state_dim = self.state_dim()
+        self._source: torch.nn.Module | None = None  # the Q-network of pretrained_from, loaded once
         self.qnet = cfg.build_qnetwork(self.readout_dim() if cfg.state_readout else state_dim)
         self.cem = CEMSampler(cfg.cem)
         self.act_cem = cfg.act_cem()
@@ -673,7 +674,7 @@ class Trainer:
 
     def pretrained_source(self):
         """The Q-network of the run ``pretrained_from`` names, checked against this run's encoder."""
-        if getattr(self, "_source", None) is None:
+        if self._source is None:
             cfg, path = self.cfg, Path(self.cfg.pretrained_from)
             try:
                 src, qnet, raw, _ = load_run(path)
