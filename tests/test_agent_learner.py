@@ -124,3 +124,43 @@ def test_a_frozen_dropout_encoder_sees_every_view_in_updates(tmp_path):
     torch.testing.assert_close(seen[-1], full, rtol=0, atol=1e-5)
     assert all(torch.equal(before[k], v) for k, v in enc.state_dict().items())
     assert learner.q.training is False and not any(p.requires_grad for p in enc.parameters())
+
+
+def test_a_frozen_estimator_is_shared_with_the_targets_and_runs_once_per_batch(tmp_path):
+    demos = record_demos(tmp_path / "demos", 4, seed=5)
+    set_deterministic(0)
+    q = build_qnetwork("mv_towers", 3, 16, embed_dim=16, channels=8, state_dim=5, state_readout=True)
+    learner = Learner(q, LearnerConfig(batch_size=8), CEMSampler(), seed=0)
+    replay = EpisodeReplay(10, (3, 16, 16), 6, seed=0)
+    replay.add_demos(demos, VIEWS)
+    calls = []
+    q.encoder.image_encoder.register_forward_hook(lambda *a: calls.append(1))
+    learner.update(replay.sample(8))
+    assert len(calls) == 1  # the online network; the targets hold their own copies
+    learner.freeze([q.encoder.image_encoder, q.encoder.readout])
+    assert (
+        learner.target1.encoder.image_encoder
+        is q.encoder.image_encoder
+        is learner.target2.encoder.image_encoder
+    )
+    calls.clear()
+    before = copy_state(learner)
+    learner.update(replay.sample(8))
+    # obs by the online network, next_obs once for both target networks
+    assert len(calls) == 2
+    after = copy_state(learner)
+    fixed = [k for k in before["q"] if k.startswith(("encoder.image_encoder.", "encoder.readout."))]
+    assert fixed and all(torch.equal(before["q"][k], after["q"][k]) for k in fixed)
+    assert any(
+        not torch.equal(before["t1"][k], after["t1"][k]) for k in before["t1"] if k.startswith("encoder.mlp.")
+    )
+    # a checkpoint round trip keeps the targets' fixed part equal to the online one's
+    learner.load_state_dict(roundtrip(learner.state_dict()))
+    assert all(torch.equal(learner.target2.state_dict()[k], learner.q.state_dict()[k]) for k in fixed)
+
+
+def copy_state(learner):
+    return {
+        "q": {k: v.clone() for k, v in learner.q.state_dict().items()},
+        "t1": {k: v.clone() for k, v in learner.target1.state_dict().items()},
+    }

@@ -370,7 +370,24 @@ class StateReadoutEncoder(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(state_dim, 4 * e), nn.ReLU(), nn.Linear(4 * e, e))
 
     def estimate(self, rgb: Tensor, view_mask: Tensor | None = None) -> Tensor:
-        """The state estimate (B, D), in decimetres, from the images of the kept views."""
+        """The state estimate (B, D), in decimetres, from the images of the kept views.
+
+        When the image encoder and read-out are frozen and shared by several networks (the learner's
+        online and target networks, see ``Learner.freeze``), the last estimate is kept on the shared
+        read-out and returned again for the very same image tensor (same object, not modified since),
+        so the two target networks' encodings of one batch compute the towers once."""
+        fixed = not self.image_encoder.training and not any(
+            p.requires_grad for p in self.image_encoder.parameters()
+        )
+        memo = getattr(self.readout, "_memo", None)
+        if fixed and memo is not None and memo[0] is rgb and memo[1] == rgb._version and memo[2] is view_mask:
+            return memo[3]
+        out = self._estimate(rgb, view_mask)
+        if fixed and not torch.is_grad_enabled():
+            self.readout._memo = (rgb, rgb._version, view_mask, out)
+        return out
+
+    def _estimate(self, rgb: Tensor, view_mask: Tensor | None) -> Tensor:
         if self.readout.per_view:
             views = self.image_encoder.view_embeddings(rgb)
             m = self.image_encoder.fusion_mask(rgb, view_mask)

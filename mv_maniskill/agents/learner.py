@@ -142,9 +142,15 @@ class Learner:
         """Keep ``parts`` of the online network fixed: no gradient, and in eval mode during updates
         too, so a frozen ``mv_dropout`` estimator sees every view as the target networks do (its view
         dropout would otherwise feed the Q-head estimates from random view subsets in training only)."""
+        names = {id(m): n for n, m in self.q.named_modules()}
         for part in parts:
             part.requires_grad_(False)
             part.eval()
+            # the target networks hold the same fixed part: share it, so one batch is encoded once
+            path = names[id(part)].split(".")
+            for target in (self.target1, self.target2):
+                parent = target.get_submodule(".".join(path[:-1])) if len(path) > 1 else target
+                setattr(parent, path[-1], part)
         self.frozen = list(parts)
 
     def batch_to_tensors(self, batch: dict[str, Any]) -> dict[str, Any]:
