@@ -148,10 +148,10 @@ class SpatialSoftmaxTower(nn.Module):
 class DeepSpatialSoftmaxTower(SpatialSoftmaxTower):
     """:class:`SpatialSoftmaxTower` with three more 3x3 stride-1 convs: one at half the resolution,
     two at a quarter (at 64x64: 6 conv layers, a receptive field of 35 instead of 15 pixels, about
-    19.7 MMAC per image with 32 channels; a training step of batch 64 x 3 views took 1.9x as long on
-    this project's CPU, ``python scripts/bench_agent.py``). A frozen spatial-softmax estimator's error
-    was the same on training and held-out frames (13 mm RMSE of the tool): too little capacity, not
-    too little data."""
+    19.7 MMAC per image with 32 channels; the convs' forward and backward pass on 64 x 3 images in
+    bfloat16 took 296 ms against 146 ms on one core of this project's CPU, with other runs on the
+    machine). A frozen spatial-softmax estimator's error was the same on training and held-out
+    frames (13 mm RMSE of the tool): too little capacity, not too little data."""
 
     REFINE = (1, 2)
 
