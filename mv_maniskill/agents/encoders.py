@@ -293,10 +293,11 @@ class ViewMLPStateHead(StateHead):
     (zeroed where a view is masked) and the V mask bits, concatenated, through a 2-layer MLP.
 
     A mean over views read linearly (:class:`StateHead`) makes the 3-D estimate a sum of per-view
-    terms; triangulating from several perspective views is not. On the frozen features of the
-    spatial-softmax towers, an MLP on the concatenated view embeddings cut the held-out median
-    error of the tool from 10.9 to 9.2 mm and of the target block from the tool from 9.3 to 8.1 mm
-    (200 held-out demonstrations). Takes ``(views (B, V, E), mask (B, V))``.
+    terms; triangulating from several perspective views is not. Fitted on the frozen features of
+    the spatial-softmax towers, an MLP on the concatenated view embeddings had a held-out median
+    error of 9.4 mm for the tool and 8.0 mm for the target block from the tool, a linear read-out of
+    the views' mean fitted the same way 10.2 and 9.2 mm (200 held-out demonstrations,
+    ``scripts/estimate_errors.py``). Takes ``(views (B, V, E), mask (B, V))``.
     """
 
     per_view = True
