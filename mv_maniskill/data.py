@@ -74,6 +74,30 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, lambda f: f.write(text.encode()))
 
 
+def atomic_write_csv(path: str | os.PathLike, rows: list[dict], fields: list[str] | None = None) -> None:
+    """Write ``rows`` as a CSV with a header (``fields``, default the first row's keys), atomically."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fields if fields is not None else list(rows[0]), lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(path, buf.getvalue())
+
+
+def atomic_write_figure(fig, path: str | os.PathLike, dpi: int = 90) -> None:
+    """Save a matplotlib figure as a PNG at ``path`` atomically, and close it."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    plt.close(fig)
+    atomic_write_bytes(path, lambda f: f.write(buf.getvalue()))
+
+
 def validate_episode(ep: dict[str, Any]) -> None:
     """Raise ``ValueError`` if ``ep`` does not follow the episode format above."""
     for k in ("gripper", "action", "reward", "terminated", "truncated", "success"):

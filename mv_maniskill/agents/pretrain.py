@@ -285,7 +285,7 @@ class StatePretrainer:
         """(B, V) bool: the views the encoder fuses in its current mode (``mv_dropout``: a random
         subset in training)."""
         m = torch.ones(views.shape[:2], dtype=torch.bool, device=views.device)
-        return self.encoder.training_mask(m) if self.encoder.training else m
+        return self.encoder.training_mask(m)  # the identity outside mv_dropout's training mode
 
     def pool(self, views: Tensor) -> tuple[Tensor, Tensor]:
         """The fused embedding (B, 1, E) and weight of per-view embeddings, as the encoder's forward

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import io
 import json
 import time
 import warnings
@@ -45,7 +44,13 @@ from mv_maniskill.agents.encoders import (
 from mv_maniskill.agents.learner import Learner, LearnerConfig, set_deterministic
 from mv_maniskill.agents.networks import ACTION_FEATURES, CHANNELS, EMBED_DIM, MERGES, TOWERS
 from mv_maniskill.agents.replay import EpisodeReplay
-from mv_maniskill.data import EpisodeDir, atomic_write_bytes, atomic_write_text
+from mv_maniskill.data import (
+    EpisodeDir,
+    atomic_write_bytes,
+    atomic_write_csv,
+    atomic_write_figure,
+    atomic_write_text,
+)
 from mv_maniskill.envs import BACKENDS
 
 SYNTHETIC_TASK = "MVSynthetic-v0"
@@ -392,11 +397,7 @@ class MetricsLog:
             for r in self.rows()
             if int(r["env_step"]) <= env_step and (update is None or int(r["update"]) <= update)
         ]
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, self.HEADER, lineterminator="\n")
-        w.writeheader()
-        w.writerows(rows)
-        atomic_write_text(self.path, buf.getvalue())
+        atomic_write_csv(self.path, rows, self.HEADER)
         self.close()  # the next write reopens the event files, purging what lies past ``update``
         self.purge_step = None if update is None else update + 1
 
@@ -491,10 +492,7 @@ def plot_curve(log: MetricsLog, path: Path, title: str) -> None:
     a4.set_xlabel("env steps")
     fig.suptitle(title)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=80)
-    plt.close(fig)
-    atomic_write_bytes(path, lambda f: f.write(buf.getvalue()))
+    atomic_write_figure(fig, path, dpi=80)
 
 
 # -- checkpoints -----------------------------------------------------------------------------------

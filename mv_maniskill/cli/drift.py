@@ -15,8 +15,6 @@ killed sweep redoes only what it had not finished). Writes ``drift.csv``, ``drif
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,7 +50,7 @@ class DriftConfig:
 def run(cfg: DriftConfig) -> list[dict]:
     from mv_maniskill.cli.evaluate import EvalConfig
     from mv_maniskill.cli.evaluate import run as evaluate_run
-    from mv_maniskill.data import atomic_write_text
+    from mv_maniskill.data import atomic_write_csv, atomic_write_text
 
     if not cfg.runs:
         raise ValueError("give at least one run folder")
@@ -92,11 +90,7 @@ def run(cfg: DriftConfig) -> list[dict]:
                         wilson_high=float(r["wilson_high"]),
                     )
                 )
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, list(rows[0]), lineterminator="\n")
-    w.writeheader()
-    w.writerows(rows)
-    atomic_write_text(cfg.out / "drift.csv", buf.getvalue())
+    atomic_write_csv(cfg.out / "drift.csv", rows)
     text = markdown(rows, cfg.camera_noise, cfg.bin_noise)
     atomic_write_text(cfg.out / "drift.md", text)
     plot(rows, cfg.out / "drift.png")
@@ -135,7 +129,7 @@ def plot(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mv_maniskill.data import atomic_write_bytes
+    from mv_maniskill.data import atomic_write_figure
 
     fig, ax = plt.subplots(figsize=(6.5, 4))
     styles = ["-", "--", ":", "-."]
@@ -159,10 +153,7 @@ def plot(rows: list[dict], path: Path) -> None:
     ax.set_ylim(0, 100)
     ax.legend(fontsize=6)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    atomic_write_bytes(path, lambda f: f.write(buf.getvalue()))
+    atomic_write_figure(fig, path, dpi=90)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import hashlib
-import io
 import itertools
 import time
 from dataclasses import dataclass
@@ -148,7 +147,7 @@ def parse_row(r: dict[str, str]) -> dict:
 def run(cfg: EvalConfig) -> list[dict]:
     from mv_maniskill.agents.collect import QPolicy, evaluate
     from mv_maniskill.agents.trainer import make_envs
-    from mv_maniskill.data import atomic_write_bytes, atomic_write_text
+    from mv_maniskill.data import atomic_write_csv
 
     if cfg.video < 0 or cfg.video_scale < 1:
         raise ValueError(
@@ -193,12 +192,7 @@ def run(cfg: EvalConfig) -> list[dict]:
     rows: list[dict] = []
 
     def save() -> None:  # after every cell: a killed evaluation keeps what it finished
-        cells = rows + [done[n] for n in names[len(rows) :] if n in done]
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, list(cells[0]), lineterminator="\n")
-        w.writeheader()
-        w.writerows(cells)
-        atomic_write_text(out / "eval_subsets.csv", buf.getvalue())
+        atomic_write_csv(out / "eval_subsets.csv", rows + [done[n] for n in names[len(rows) :] if n in done])
 
     drift = {
         k: v for k, v in (("camera_noise", cfg.camera_noise), ("bin_noise", cfg.bin_noise)) if v is not None
@@ -268,7 +262,6 @@ def run(cfg: EvalConfig) -> list[dict]:
         rows,
         out / "eval_subsets.png",
         f"{tcfg.task} {tcfg.encoder} after {env_steps} env steps",
-        atomic_write_bytes,
     )
     print(
         f"\n{tcfg.task}, encoder {tcfg.encoder}, {env_steps} env steps, {cfg.episodes} episodes per subset\n"
@@ -283,7 +276,7 @@ def run(cfg: EvalConfig) -> list[dict]:
     return rows
 
 
-def _plot(rows: list[dict], path: Path, title: str, writer) -> None:
+def _plot(rows: list[dict], path: Path, title: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -303,10 +296,9 @@ def _plot(rows: list[dict], path: Path, title: str, writer) -> None:
     ax.set_ylim(0, 100)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    writer(path, lambda f: f.write(buf.getvalue()))
+    from mv_maniskill.data import atomic_write_figure
+
+    atomic_write_figure(fig, path, dpi=90)
 
 
 def main(argv: list[str] | None = None) -> int:

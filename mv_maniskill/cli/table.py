@@ -15,7 +15,6 @@ the stacking tasks), and writes ``table.md``, ``table.csv`` (one row per run and
 from __future__ import annotations
 
 import csv
-import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,33 +24,28 @@ import tyro
 
 from mv_maniskill.interface import CAMERAS
 
+TABLE_I_COLUMNS = [
+    "shoulder+left+right",
+    "shoulder+left",
+    "shoulder+right",
+    "left+right",
+    "shoulder",
+    "left",
+    "right",
+]
+"""The paper's Table I columns (what :func:`subset_columns` gives for the three cameras)."""
+
 PAPER: dict[str, dict[str, dict[str, float]]] = {
     "MVInsertion-v1": {
         "MV_Towers (4M updates)": dict(
             zip(
-                [
-                    "shoulder+left+right",
-                    "shoulder+left",
-                    "shoulder+right",
-                    "left+right",
-                    "shoulder",
-                    "left",
-                    "right",
-                ],
+                TABLE_I_COLUMNS,
                 [58.0, 0.43, 3.86, 0.0, 0.0, 0.0, 0.0],
             )
         ),
         "MV_Dropout (4M updates)": dict(
             zip(
-                [
-                    "shoulder+left+right",
-                    "shoulder+left",
-                    "shoulder+right",
-                    "left+right",
-                    "shoulder",
-                    "left",
-                    "right",
-                ],
+                TABLE_I_COLUMNS,
                 [86.86, 68.0, 83.0, 70.0, 32.14, 34.29, 14.57],
             )
         ),
@@ -176,7 +170,7 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mv_maniskill.data import atomic_write_bytes
+    from mv_maniskill.data import atomic_write_figure
 
     cols = subset_columns()
     labels = list(dict.fromkeys(r["row"] for r in rows))
@@ -199,27 +193,17 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
-    atomic_write_bytes(path, lambda f: f.write(buf.getvalue()))
+    atomic_write_figure(fig, path, dpi=90)
 
 
 def run(cfg: TableConfig) -> str:
-    from mv_maniskill.data import atomic_write_text
+    from mv_maniskill.data import atomic_write_csv, atomic_write_text
 
     text, rows = build(cfg)
     cfg.out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(cfg.out / "table.md", text)
-    buf = io.StringIO()
-    w = csv.DictWriter(
-        buf,
-        ["row", "run", "encoder", "views", "episodes", "success", "wilson_low", "wilson_high"],
-        lineterminator="\n",
-    )
-    w.writeheader()
-    w.writerows(rows)
-    atomic_write_text(cfg.out / "table.csv", buf.getvalue())
+    fields = ["row", "run", "encoder", "views", "episodes", "success", "wilson_low", "wilson_high"]
+    atomic_write_csv(cfg.out / "table.csv", rows, fields)
     plot(rows, cfg.out / "table.png", text.splitlines()[0])
     print(text)
     print(f"wrote {cfg.out / 'table.md'}, {cfg.out / 'table.csv'} and {cfg.out / 'table.png'}")
