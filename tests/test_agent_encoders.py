@@ -162,6 +162,34 @@ def test_sensor_dropout_masks_uniform_over_nonempty_subsets():
     assert p > 1e-3, counts
 
 
+def test_sensor_dropout_all_views_share():
+    """With all_views=0.5, half of 60,000 masks keep all three views (binomial sd 122) and the six
+    smaller subsets share the other half evenly (5,000 each); 0 and 1 are the two extremes."""
+    masks = sample_view_masks(60_000, 3, torch.Generator().manual_seed(0), all_views=0.5)
+    codes = (masks.long() * torch.tensor([1, 2, 4])).sum(1).numpy()
+    counts = np.bincount(codes, minlength=8)
+    assert counts[0] == 0 and abs(counts[7] - 30_000) < 600, counts
+    assert stats.chisquare(counts[1:7]).pvalue > 1e-3, counts
+    assert not sample_view_masks(1000, 3, all_views=0.0).all(1).any()
+    assert sample_view_masks(1000, 3, all_views=1.0).all()
+    assert sample_view_masks(10, 1, all_views=0.0).all()  # one view: its only non-empty subset
+    with pytest.raises(ValueError, match="probability"):
+        sample_view_masks(10, 3, all_views=1.5)
+
+
+def test_dropout_all_views_one_is_the_plain_towers():
+    """A dropout encoder that always keeps every view gives in training mode what it gives in eval
+    mode with no mask; other encoders refuse the setting."""
+    qnet = build_qnetwork("mv_dropout", 3, RES, embed_dim=16, channels=8, dropout_all_views=1.0)
+    obs, a = obs_batch(16, 3, False), torch.rand(16, 6)
+    qnet.eval()
+    ref = qnet(obs, a)
+    qnet.train()
+    torch.testing.assert_close(qnet(obs, a), ref)
+    with pytest.raises(ValueError, match="setting of mv_dropout, not of mv_towers"):
+        build_qnetwork("mv_towers", 3, RES, embed_dim=16, channels=8, dropout_all_views=0.5)
+
+
 def test_dropout_only_in_training_mode():
     qnet = build_qnetwork("mv_dropout", 3, RES, embed_dim=16, channels=8)
     obs, a = obs_batch(64, 3, False), torch.rand(64, 6)

@@ -29,18 +29,34 @@ def build_qnetwork(
     tower: str = "strided",
     state_readout: bool = False,
     readout_head: str = "linear",
+    dropout_all_views: float | None = None,
 ) -> QNetwork:
     """The Q-network with the encoder registered as ``encoder`` (``state_dim`` for ``state_mlp``, and
     with ``state_readout`` the size of the state its image encoder is read through, by a read-out
-    :data:`mv_maniskill.agents.encoders.READOUT_HEADS` names ``readout_head``)."""
+    :data:`mv_maniskill.agents.encoders.READOUT_HEADS` names ``readout_head``; ``dropout_all_views``: see :func:`make_encoder`)."""
     if state_readout:
         if state_dim is None:
             raise ValueError("a state read-out needs the size of the task's state (state_dim)")
-        image = make_encoder(encoder, num_views, resolution, embed_dim, channels, tower=tower)
+        image = make_encoder(
+            encoder,
+            num_views,
+            resolution,
+            embed_dim,
+            channels,
+            tower=tower,
+            dropout_all_views=dropout_all_views,
+        )
         enc = StateReadoutEncoder(image, state_dim, readout_head)
     else:
         enc = make_encoder(
-            encoder, num_views, resolution, embed_dim, channels, state_dim=state_dim, tower=tower
+            encoder,
+            num_views,
+            resolution,
+            embed_dim,
+            channels,
+            state_dim=state_dim,
+            tower=tower,
+            dropout_all_views=dropout_all_views,
         )
     return QNetwork(
         enc, hidden=embed_dim, layer_norm=layer_norm, merge=merge, action_features=action_features

@@ -35,9 +35,21 @@ def resolve_view_mask(view_mask: Tensor | None, batch: int, num_views: int, devi
     return m
 
 
-def sample_view_masks(batch: int, num_views: int, generator: torch.Generator | None = None) -> Tensor:
-    """Masks (B, V) drawn uniformly from the ``2^V - 1`` non-empty subsets of the views."""
-    codes = torch.randint(1, 2**num_views, (batch,), generator=generator)
+def sample_view_masks(
+    batch: int, num_views: int, generator: torch.Generator | None = None, all_views: float | None = None
+) -> Tensor:
+    """Masks (B, V) drawn uniformly from the ``2^V - 1`` non-empty subsets of the views; with
+    ``all_views`` = p, every view is kept with probability p and the ``2^V - 2`` smaller non-empty
+    subsets share the rest uniformly (p = 1 / (2^V - 1) is the uniform draw)."""
+    full = 2**num_views - 1
+    if all_views is None:
+        codes = torch.randint(1, full + 1, (batch,), generator=generator)
+    else:
+        if not 0.0 <= all_views <= 1.0:
+            raise ValueError(f"all_views is a probability in [0, 1], got {all_views}")
+        codes = torch.randint(1, max(full, 2), (batch,), generator=generator)
+        keep_all = torch.rand(batch, generator=generator) < all_views
+        codes = torch.where(keep_all, full, codes)
     return ((codes[:, None] >> torch.arange(num_views)) & 1).bool()
 
 
@@ -175,14 +187,22 @@ class MultiTowerEncoder(Encoder):
 
 class SensorDropoutEncoder(MultiTowerEncoder):
     """``mv_dropout``: ``mv_towers`` whose view subset, in training mode, is drawn per sample uniformly
-    from the ``2^V - 1`` non-empty subsets (the paper's implementation detail). The drawn mask replaces
-    the given one; in eval mode the given mask is used as is. Draws use torch's global RNG.
+    from the ``2^V - 1`` non-empty subsets (the paper's implementation detail), or with ``all_views``
+    = p, all views with probability p and a smaller subset otherwise (see :func:`sample_view_masks`).
+    The drawn mask replaces the given one; in eval mode the given mask is used as is. Draws use
+    torch's global RNG.
     """
+
+    def __init__(self, *args, all_views: float | None = None, **kwargs):
+        if all_views is not None and not 0.0 <= all_views <= 1.0:
+            raise ValueError(f"all_views is a probability in [0, 1], got {all_views}")
+        self.all_views = all_views
+        super().__init__(*args, **kwargs)
 
     def training_mask(self, m: Tensor) -> Tensor:
         if not self.training:
             return m
-        return sample_view_masks(m.shape[0], self.num_views).to(m.device)
+        return sample_view_masks(m.shape[0], self.num_views, all_views=self.all_views).to(m.device)
 
 
 class SiameseEncoder(Encoder):
@@ -443,11 +463,17 @@ def make_encoder(
     channels: int = CHANNELS,
     state_dim: int | None = None,
     tower: str = "strided",
+    dropout_all_views: float | None = None,
 ) -> Encoder:
     """Build the encoder registered as ``name`` for ``num_views`` views of ``resolution`` pixels
     (``state_dim``: size of the state observation, for ``state_mlp`` only; ``tower``: a name of
-    :data:`mv_maniskill.agents.networks.TOWERS`)."""
+    :data:`mv_maniskill.agents.networks.TOWERS`; ``dropout_all_views``: for ``mv_dropout`` only, the
+    share of training samples that keep every view, ``None`` for the paper's uniform draw)."""
     cls = encoder_class(name)
+    if dropout_all_views is not None and not issubclass(cls, SensorDropoutEncoder):
+        raise ValueError(f"dropout_all_views is a setting of mv_dropout, not of {name}")
     if name in PRIVILEGED_ENCODERS:
         return cls(num_views, resolution, embed_dim, channels, state_dim=state_dim)
+    if dropout_all_views is not None:
+        return cls(num_views, resolution, embed_dim, channels, tower, all_views=dropout_all_views)
     return cls(num_views, resolution, embed_dim, channels, tower)

@@ -159,6 +159,10 @@ class TrainConfig:
     """The Q-network reads the images through the pretraining head's state estimate (the image
     encoder, a linear read-out to the D numbers of the state, then state_mlp's MLP), so Q-learning
     sees the positions the towers were trained to show. Needs pretrain_updates; images only at run time."""
+    dropout_all_views: float | None = None
+    """mv_dropout only: the share of training samples (pretraining and unfrozen Q-learning) that keep
+    all views, the smaller non-empty subsets sharing the rest uniformly; unset: the paper's uniform
+    draw over all 2^V - 1 subsets (1/7 keep all three views)."""
     readout_head: str = "linear"
     """The state read-out of state_readout: linear (a linear map of the views' mean embedding) or
     view_mlp (an MLP on every view's own embedding and the view mask, a non-linear triangulation)."""
@@ -277,6 +281,13 @@ class TrainConfig:
             raise UsageError(
                 f"act_cem_samples must be at least cem.num_elites={self.cem.num_elites}, got {self.act_cem_samples}"
             )
+        if self.dropout_all_views is not None:
+            if self.encoder != "mv_dropout":
+                raise UsageError(f"dropout_all_views is a setting of mv_dropout, not of {self.encoder}")
+            if not 0.0 <= self.dropout_all_views <= 1.0:
+                raise UsageError(
+                    f"dropout_all_views is a probability in [0, 1], got {self.dropout_all_views}"
+                )
         if self.tower not in TOWERS:
             raise UsageError(f"unknown tower {self.tower!r}; valid towers are {', '.join(TOWERS)}")
         if self.head_merge not in MERGES:
@@ -320,6 +331,7 @@ class TrainConfig:
             self.tower,
             self.state_readout,
             self.readout_head,
+            self.dropout_all_views,
         ).to(self.device)
 
     def to_dict(self) -> dict[str, Any]:
