@@ -214,7 +214,13 @@ def test_bf16_and_float32_learners_agree_on_a_fixed_batch():
         q = build_qnetwork("mv_towers", 3, 16, embed_dim=16, channels=8, layer_norm=True)
         learner = Learner(q, LearnerConfig(precision=precision, augment_pad=0), seed=0)
         assert learner.precision == precision
+        # the convs of the online and the target networks really run in the learner's precision
+        seen: set[torch.dtype] = set()
+        for net in (learner.q, learner.target1, learner.target2):
+            conv = next(m for m in net.modules() if isinstance(m, torch.nn.Conv2d))
+            conv.register_forward_hook(lambda mod, inp, outp: seen.add(outp.dtype))
         m = learner.update(batch)
+        assert seen == {torch.bfloat16 if precision == "bfloat16" else torch.float32}
         out[precision] = (
             m,
             learner.q_values(
@@ -223,7 +229,7 @@ def test_bf16_and_float32_learners_agree_on_a_fixed_batch():
         )
     (m32, q32), (m16, q16) = out["float32"], out["bfloat16"]
     # bfloat16 keeps 8 bits of mantissa: Q-values (probabilities) agree to 0.02, the TD loss to 2 %
-    assert (q32 - q16).abs().max() < 0.02
+    assert 0 < (q32 - q16).abs().max() < 0.02
     assert abs(m32["losses/td"] - m16["losses/td"]) < 0.02 * m32["losses/td"]
 
 

@@ -123,6 +123,14 @@ class Learner:
         self.cem = cem or CEMSampler()
         self.q = qnet
         self.device = next(qnet.parameters()).device
+        self.precision = self.config.precision
+        if self.precision == "bfloat16" and not bf16_supported(self.device):
+            warnings.warn(
+                f"bfloat16 is not supported natively on {self.device}; the learner uses float32", stacklevel=2
+            )
+            self.precision = "float32"
+        # the towers of the online network (which also acts in training) and of both target networks
+        qnet.tower_precision = self.precision
         self.target1 = copy.deepcopy(qnet).eval()
         self.target2 = copy.deepcopy(qnet).eval()
         for p in list(self.target1.parameters()) + list(self.target2.parameters()):
@@ -131,12 +139,6 @@ class Learner:
         self.generator = torch.Generator().manual_seed(seed)
         self.updates = 0
         self.frozen: list[nn.Module] = []
-        self.precision = self.config.precision
-        if self.precision == "bfloat16" and not bf16_supported(self.device):
-            warnings.warn(
-                f"bfloat16 is not supported natively on {self.device}; the learner uses float32", stacklevel=2
-            )
-            self.precision = "float32"
 
     def freeze(self, parts: list[nn.Module]) -> None:
         """Keep ``parts`` of the online network fixed: no gradient, and in eval mode during updates
