@@ -164,3 +164,41 @@ def copy_state(learner):
         "q": {k: v.clone() for k, v in learner.q.state_dict().items()},
         "t1": {k: v.clone() for k, v in learner.target1.state_dict().items()},
     }
+
+
+def test_cached_estimates_learn_as_the_towers_would(tmp_path):
+    # Q-learning on the replay's cached estimates of a frozen read-out gives the weights that running
+    # the towers at every update gives (no random shifts in either), without running the towers
+    demos = record_demos(tmp_path / "demos", 6, seed=5)
+    runs = {}
+    for cached in (False, True):
+        set_deterministic(0)
+        q = build_qnetwork("mv_towers", 3, 16, embed_dim=16, channels=8, state_dim=5, state_readout=True)
+        learner = Learner(q, LearnerConfig(batch_size=8, augment_pad=0, lag_every=5), CEMSampler(), seed=0)
+        replay = EpisodeReplay(10, (3, 16, 16), 6, seed=0)
+        replay.add_demos(demos, VIEWS)
+        with pytest.raises(ValueError, match="need a frozen state read-out"):
+            learner.estimate_frames(replay.demos[0]["rgb"])
+        learner.freeze([q.encoder.image_encoder, q.encoder.readout])
+        if cached:
+            frames = replay.demos[0]["rgb"]
+            replay.cache_estimates(learner.estimate_frames)
+            ep = replay.demos[0]
+            assert "rgb" not in ep and ep["estimate"].shape == (len(frames), 5)
+            with torch.no_grad():
+                one = q.encoder.estimate(torch.as_tensor(frames[-1:]))
+            np.testing.assert_allclose(ep["estimate"][-1], one[0].numpy(), atol=1e-5)
+            calls = []
+            q.encoder.image_encoder.register_forward_hook(lambda *a, calls=calls: calls.append(1))
+        for _ in range(20):
+            batch = replay.sample(8)
+            assert ("estimate" in batch["obs"]) is cached and ("rgb" in batch["next_obs"]) is not cached
+            learner.update(batch)
+        if cached:
+            assert not calls  # 20 updates and not one tower pass
+        runs[cached] = copy_state(learner)
+    for k in runs[False]["q"]:
+        torch.testing.assert_close(runs[True]["q"][k], runs[False]["q"][k], rtol=0, atol=1e-5)
+    # an online episode added later is cached as it enters
+    replay.add(record_demos(tmp_path / "more", 1, seed=9).read(0))
+    assert "estimate" in replay.online[0] and "rgb" not in replay.online[0]

@@ -218,7 +218,7 @@ def test_bf16_and_float32_learners_agree_on_a_fixed_batch():
         seen: set[torch.dtype] = set()
         for net in (learner.q, learner.target1, learner.target2):
             conv = next(m for m in net.modules() if isinstance(m, torch.nn.Conv2d))
-            conv.register_forward_hook(lambda mod, inp, outp: seen.add(outp.dtype))
+            conv.register_forward_hook(lambda mod, inp, outp, seen=seen: seen.add(outp.dtype))
         m = learner.update(batch)
         assert seen == {torch.bfloat16 if precision == "bfloat16" else torch.float32}
         out[precision] = (

@@ -249,6 +249,15 @@ def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demo
     q2 = torch.load(tmp_path / "ro2" / "checkpoint.pt", weights_only=False)["learner"]["q"]
     assert all(torch.equal(q2[k], q[k]) for k in fixed)
     assert any(not torch.equal(q2[k], q[k]) for k in q if k.startswith("heads."))  # its own Q-learning
+    # the same from cached estimates: the towers run once per stored frame, not in every update
+    cache = [*reuse, "--cache-estimates", "--pretrained-from", str(tmp_path / "ro")]
+    assert train_main([*cache, "--run-name", "bad", "--no-freeze-encoder"]) == 2
+    assert "cache_estimates caches a frozen state read-out" in capsys.readouterr().err
+    assert train_main([*cache, "--run-name", "ro_cached"]) == 0
+    rows = (tmp_path / "ro_cached" / "metrics.csv").read_text().splitlines()
+    assert any(",time/cache_estimates_s," in r for r in rows)
+    q3 = torch.load(tmp_path / "ro_cached" / "checkpoint.pt", weights_only=False)["learner"]["q"]
+    assert all(torch.equal(q3[k], q[k]) for k in fixed)
     # the per-view MLP read-out trains in pretraining and loads back with its run
     assert train_main([*full, "--state-readout", "--readout-head", "view_mlp", "--run-name", "ro_mlp"]) == 0
     from mv_maniskill.agents.trainer import load_run

@@ -421,10 +421,13 @@ class StateReadoutEncoder(nn.Module):
     def forward(
         self, rgb: Tensor, depth: Tensor | None = None, view_mask: Tensor | None = None
     ) -> tuple[Tensor, Tensor]:
-        est = self.estimate(rgb, view_mask)
-        with torch.autocast(rgb.device.type, enabled=False):
-            out = self.mlp(est)
-        return out[:, None], torch.ones(rgb.shape[0], 1, dtype=torch.bool, device=rgb.device)
+        return self.embed_estimate(self.estimate(rgb, view_mask))
+
+    def embed_estimate(self, est: Tensor) -> tuple[Tensor, Tensor]:
+        """The embedding (B, 1, E) and head weight of a state estimate (B, D) in decimetres."""
+        with torch.autocast(est.device.type, enabled=False):
+            out = self.mlp(est.float())
+        return out[:, None], torch.ones(est.shape[0], 1, dtype=torch.bool, device=est.device)
 
     def view_embeddings(self, rgb: Tensor) -> Tensor:
         return self.image_encoder.view_embeddings(rgb)

@@ -155,11 +155,32 @@ class Learner:
                 setattr(parent, path[-1], part)
         self.frozen = list(parts)
 
+    def estimate_frames(self, rgb: np.ndarray) -> np.ndarray:
+        """The frozen state read-out's estimates (N, D) of N frames of images (N, V, H, W, 3) uint8:
+        what :meth:`EpisodeReplay.cache_estimates` stores in place of the images."""
+        if not self.frozen:
+            raise ValueError("cached estimates need a frozen state read-out (Learner.freeze first)")
+        return self.q.estimate_frames(torch.as_tensor(rgb, device=self.device)).cpu().numpy()
+
+    def encode(self, net: QNetwork, obs: dict[str, Tensor]) -> State:
+        """``net``'s state of a batch's observations: images, or the cached estimates of its frozen read-out."""
+        if "estimate" in obs:
+            if not self.frozen:
+                raise ValueError("a batch of cached estimates needs a frozen state read-out")
+            return net.encode_estimate(obs["estimate"], obs["gripper"])
+        return net.encode(obs)
+
     def batch_to_tensors(self, batch: dict[str, Any]) -> dict[str, Any]:
         d, depth = self.device, self.q.uses_depth
+
+        def obs(o: dict[str, Any]) -> dict[str, Tensor]:
+            if "estimate" in o:
+                return {k: torch.as_tensor(o[k], device=d) for k in ("estimate", "gripper")}
+            return obs_to_tensors(o, d, depth)
+
         out = {
-            "obs": obs_to_tensors(batch["obs"], d, depth),
-            "next_obs": obs_to_tensors(batch["next_obs"], d, depth),
+            "obs": obs(batch["obs"]),
+            "next_obs": obs(batch["next_obs"]),
             "action": torch.as_tensor(batch["action"], device=d),
             "reward": torch.as_tensor(batch["reward"], device=d),
             "discount": torch.as_tensor(batch["discount"], device=d),
@@ -191,11 +212,12 @@ class Learner:
             b["discount"],
             self.generator,
             b.get("mc_return") if c.mc_bound else None,
+            self.encode,
         )
         self.q.train()
         for part in self.frozen:
             part.eval()
-        state = self.q.encode(obs)
+        state = self.encode(self.q, obs)
         actions = b["action"][:, None]
         if c.conservative_weight > 0:
             n = len(target)

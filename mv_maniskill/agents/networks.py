@@ -315,6 +315,32 @@ class QNetwork(nn.Module):
             emb, weight = self.encoder(obs["rgb"], obs.get("depth"), view_mask)
         return State(emb.float(), weight, obs["gripper"].float())
 
+    def encode_estimate(self, estimate: Tensor, gripper: Tensor) -> State:
+        """The state of an estimate (B, D) that this network's own state read-out computed from the
+        images earlier (the learner's cache of a frozen read-out, see
+        :meth:`mv_maniskill.agents.replay.EpisodeReplay.cache_estimates`); acting always encodes images."""
+        if not hasattr(self.encoder, "embed_estimate"):
+            raise ValueError(f"{type(self.encoder).__name__} has no state read-out to embed an estimate with")
+        emb, weight = self.encoder.embed_estimate(estimate)
+        return State(emb, weight, gripper.float())
+
+    @torch.no_grad()
+    def estimate_frames(self, rgb: Tensor, chunk: int = 256) -> Tensor:
+        """The state read-out's estimates (N, D), in eval mode and with every view, of N frames of
+        images (N, V, H, W, 3) uint8, ``chunk`` frames at a time."""
+        if not hasattr(self.encoder, "estimate"):
+            raise ValueError(f"{type(self.encoder).__name__} has no state read-out to estimate with")
+        was_training = self.encoder.training
+        self.encoder.eval()
+        try:
+            out = []
+            for i in range(0, len(rgb), chunk):
+                with autocast(self.tower_precision, rgb.device):
+                    out.append(self.encoder.estimate(rgb[i : i + chunk]).float())
+            return torch.cat(out) if out else rgb.new_zeros(0, self.encoder.readout.out_features)
+        finally:
+            self.encoder.train(was_training)
+
     def score(self, state: State, actions: Tensor) -> Tensor:
         """Logits (B, N) of actions (B, N, 6) in the encoded states."""
         actions = actions.float()

@@ -13,6 +13,10 @@ collected under another penalty can never be mixed silently with new episodes.
 sampling, Ball et al. 2023) once online episodes exist, so they do not dilute the demonstrations away;
 ``None`` samples uniformly over all stored transitions.
 
+With a frozen state read-out, :meth:`EpisodeReplay.cache_estimates` replaces every stored
+episode's images by the read-out's estimates, computed once (and for each later episode once, when
+it enters), so Q-learning no longer runs the towers at every update.
+
 The contents are not pickled: online episodes are written as :mod:`mv_maniskill.data` episode files
 by the training loop, and :meth:`EpisodeReplay.restore_online` rebuilds the ring from them on resume.
 """
@@ -20,7 +24,7 @@ by the training loop, and :meth:`EpisodeReplay.restore_online` rebuilds the ring
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -114,7 +118,29 @@ class EpisodeReplay:
         self.online_added = 0
         self.rng = np.random.default_rng(seed)
         self._cum: dict[str, np.ndarray] | None = None
+        self.estimator: Callable[[np.ndarray], np.ndarray] | None = None
         check_memory(capacity * self.episode_bytes(), f"a replay of {capacity} online episodes")
+
+    def cache_estimates(self, estimator: Callable[[np.ndarray], np.ndarray]) -> None:
+        """Replace the images of every stored episode, and of every episode added later, by
+        ``estimator(rgb)``: (T+1, V, H, W, 3) uint8 -> (T+1, D) float32, a fixed function of the
+        images (a frozen state read-out). Batches then carry ``estimate`` instead of ``rgb``."""
+        if self.state_obs or self.use_depth:
+            raise ValueError("cached estimates replace RGB images; this replay stores state or depth")
+        self.estimator = estimator
+        for ep in self.episodes:
+            self._estimate(ep)
+
+    def _estimate(self, ep: dict[str, np.ndarray]) -> None:
+        if self.estimator is None or "estimate" in ep:
+            return
+        est = np.asarray(self.estimator(ep["rgb"]), np.float32)
+        if est.ndim != 2 or len(est) != len(ep["rgb"]):
+            raise ValueError(
+                f"the estimator gave shape {est.shape} for {len(ep['rgb'])} frames; want (frames, D)"
+            )
+        ep["estimate"] = est
+        del ep["rgb"]
 
     def episode_bytes(self, steps: int | None = None) -> int:
         """Upper bound of the memory one stored episode of ``steps`` steps takes."""
@@ -161,6 +187,7 @@ class EpisodeReplay:
         out["nstep_reward"], out["nstep_discount"], out["nstep_next"] = nstep_returns(
             out["reward"], ends, self.gamma, self.n_step
         )
+        self._estimate(out)
         return out
 
     def add_demos(self, folder: EpisodeDir, views: Sequence[str]) -> int:
@@ -243,6 +270,8 @@ class EpisodeReplay:
         picks = (self._draw("demos", k) if k else []) + (self._draw("online", m) if m else [])
         if self.state_obs:
             obs_keys: tuple[str, ...] = ("state", "gripper")
+        elif self.estimator is not None:
+            obs_keys = ("estimate", "gripper")
         else:
             obs_keys = ("rgb", "depth", "gripper") if self.use_depth else ("rgb", "gripper")
         nxt_t = [int(e["nstep_next"][s]) for e, s in picks]

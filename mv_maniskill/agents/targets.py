@@ -16,7 +16,7 @@ success back to the first step at once instead of one backup per update.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 import torch
@@ -74,13 +74,16 @@ def compute_targets(
     discount: Tensor,
     generator: torch.Generator,
     mc_return: Tensor | None = None,
+    encode: Callable[[QNetwork, Mapping[str, Tensor]], object] | None = None,
 ) -> tuple[Tensor, Tensor]:
     """TD targets (B,) and the CEM-chosen next actions (B, 6) for a batch of (n-step) transitions.
 
-    ``mc_return`` (B,), when given, is the Monte-Carlo lower bound of the targets.
+    ``mc_return`` (B,), when given, is the Monte-Carlo lower bound of the targets; ``encode(net,
+    obs)`` encodes the next observations (default ``net.encode(obs)``).
     """
-    s1 = target1.encode(next_obs)
-    s2 = target2.encode(next_obs)
+    encode = encode or (lambda net, obs: net.encode(obs))
+    s1 = encode(target1, next_obs)
+    s2 = encode(target2, next_obs)
     batch = reward.shape[0]
     next_a, _ = cem.select(lambda a: target1.score(s1, a), batch, generator, reward.device)
     q1 = torch.sigmoid(target1.score(s1, next_a[:, None])[:, 0])

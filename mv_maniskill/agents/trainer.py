@@ -152,6 +152,11 @@ class TrainConfig:
     freeze_encoder: bool = False
     """Keep the pretrained encoder fixed during Q-learning (only the Q-head learns; with
     state_readout, the read-out's MLP and the Q-head)."""
+    cache_estimates: bool = False
+    """With freeze_encoder and state_readout: compute the frozen read-out's state estimate of every
+    stored frame once (demonstrations after pretraining, online episodes as they arrive) and learn
+    from those instead of running the towers twice per update. The Q-phase then sees unshifted
+    images (random shifts still augment the pretraining); acting always reads the images."""
     pretrain_keypoints: float = 0.0
     """Weight of per-view 2-D keypoint labels in pretraining: each view's tower also learns where
     the state's positions lie in its own image (cameras recomputed from the episode seeds); 0: none."""
@@ -273,6 +278,10 @@ class TrainConfig:
             )
         if self.state_readout and self.encoder == "mv_qagg":
             raise UsageError("state_readout needs a fused encoder; mv_qagg keeps one Q-head per view")
+        if self.cache_estimates and not (self.freeze_encoder and self.state_readout):
+            raise UsageError(
+                "cache_estimates caches a frozen state read-out; set freeze_encoder and state_readout"
+            )
         if self.freeze_encoder and not self.pretrains:
             raise UsageError(
                 "freeze_encoder keeps a pretrained encoder fixed; set pretrain_updates (or pretrained_from) too"
@@ -721,10 +730,19 @@ class Trainer:
             mine.load_state_dict(theirs.state_dict())
         self.learner.sync_targets()
         if self.cfg.freeze_encoder:
-            self.learner.freeze(self.pretrained_parts())
+            self.freeze()
         self.pretrained = True
         self.log.log(self.env_steps, self.learner.updates, {"time/pretrain_s": time.time() - t0})
         self.checkpoint()
+
+    def freeze(self) -> None:
+        """Fix the pretrained parts for Q-learning, and with cache_estimates replace the replay's
+        images by the frozen read-out's estimates."""
+        self.learner.freeze(self.pretrained_parts())
+        if self.cfg.cache_estimates:
+            t0 = time.time()
+            self.replay.cache_estimates(self.learner.estimate_frames)
+            self.log.log(self.env_steps, self.learner.updates, {"time/cache_estimates_s": time.time() - t0})
 
     def pretrained_parts(self) -> list[torch.nn.Module]:
         """What pretraining trains and ``freeze_encoder`` keeps fixed."""
@@ -767,7 +785,7 @@ class Trainer:
         self.learner.load_state_dict(ckpt["learner"])
         self.pretrained = bool(ckpt.get("pretrained", False))
         if self.pretrained and self.cfg.freeze_encoder:
-            self.learner.freeze(self.pretrained_parts())
+            self.freeze()
         if "collector" in ckpt:
             self.collector_state = ckpt["collector"]
         else:  # checkpoints from before Collector.state_dict
@@ -859,7 +877,7 @@ class Trainer:
         )
         self.learner.sync_targets()
         if cfg.freeze_encoder:
-            self.learner.freeze(self.pretrained_parts())
+            self.freeze()
         self.pretrained = True
         report(result, time.time() - t0)
         self.checkpoint()
