@@ -25,7 +25,7 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -63,6 +63,7 @@ RESUMABLE_CHANGES = frozenset(
         "progress",
         "torch_threads",
         "offline_eval_interval",
+        "ray_address",
     }
 )
 """Config fields that may differ between a checkpoint and the run resuming it."""
@@ -86,7 +87,18 @@ class TrainConfig:
     resolution: int | None = None
     """Image height and width; default 16 for MVSynthetic-v0, 64 otherwise."""
     num_envs: int = 4
-    """Parallel environments for collection."""
+    """Parallel environments for collection (with collectors=ray: of each collector, and of the
+    learner's own envs, which then only evaluate)."""
+    collectors: Literal["local", "ray"] = "local"
+    """Who collects: local (one vector env in this process) or ray (num_collectors Ray actors, each
+    with its own vector env and a copy of the Q-network; pip install -e '.[ray]')."""
+    num_collectors: int = 2
+    """Ray collector actors (collectors=ray)."""
+    ray_address: str | None = None
+    """host:port of a running Ray cluster to join (collectors=ray); unset: a local Ray with
+    num_collectors CPUs."""
+    weights_every: int = 10
+    """Finished episodes between two pushes of the learner's weights to the Ray collectors."""
     backend: str = "cpu"
     """Simulation backend passed to mv_maniskill.envs.make_vec_env: cpu or gpu."""
     device: str = "cpu"
@@ -307,7 +319,11 @@ class TrainConfig:
             )
         if self.backend not in BACKENDS:
             raise UsageError(f"unknown backend {self.backend!r}; valid backends are {', '.join(BACKENDS)}")
+        if self.collectors not in ("local", "ray"):
+            raise UsageError(f"unknown collectors {self.collectors!r}; valid are local, ray")
         for name in (
+            "num_collectors",
+            "weights_every",
             "num_envs",
             "total_env_steps",
             "eval_interval",
@@ -594,6 +610,15 @@ class Trainer:
     def __init__(self, cfg: TrainConfig):
         cfg.validate()
         self.cfg = cfg
+        if cfg.collectors == "ray":  # before any env or demonstration is made
+            from mv_maniskill.agents.distributed import RayUnavailable, check_address, import_ray
+
+            try:
+                import_ray()
+                if cfg.ray_address is not None:
+                    check_address(cfg.ray_address)
+            except RayUnavailable as e:
+                raise UsageError(str(e)) from None
         if cfg.resume is not None:
             self.run_dir = Path(cfg.resume)
             ckpt = load_checkpoint(self.run_dir / "checkpoint.pt")
@@ -661,16 +686,38 @@ class Trainer:
             self.restore(ckpt)
         else:
             self.discard_after(0, -1, -1)
-        self.collector = Collector(
-            self.envs,
-            QPolicy(self.qnet, self.act_cem, self.policy_generator),
-            self.view_idx,
-            cfg.uses_depth,
-            cfg.exploration,
-            seed=self.collect_seed(),
-        )
+        if cfg.collectors == "ray":
+            from mv_maniskill.agents.distributed import RayCollectors, RayUnavailable
+
+            try:
+                self.collector = RayCollectors(
+                    cfg,
+                    self.qnet,
+                    state_dim,
+                    cfg.num_collectors,
+                    seed=self.collect_seed(),
+                    policy_seed=cfg.seed + 1,
+                    weights_every=cfg.weights_every,
+                    address=cfg.ray_address,
+                    num_cpus=None if cfg.ray_address else cfg.num_collectors,
+                )
+            except RayUnavailable as e:
+                self.envs.close()
+                raise UsageError(str(e)) from None
+        else:
+            self.collector = Collector(
+                self.envs,
+                QPolicy(self.qnet, self.act_cem, self.policy_generator),
+                self.view_idx,
+                cfg.uses_depth,
+                cfg.exploration,
+                seed=self.collect_seed(),
+            )
         if self.collector_state is not None:
-            self.collector.load_state_dict(self.collector_state)
+            try:
+                self.collector.load_state_dict(self.collector_state)
+            except ValueError as e:
+                raise UsageError(f"resume: {e}") from None
         self.base_steps = self.env_steps
         self.recent_success: list[float] = []
 
@@ -830,6 +877,8 @@ class Trainer:
 
     def close(self) -> None:
         self.log.close()
+        if hasattr(self, "collector") and hasattr(self.collector, "close"):
+            self.collector.close()
         self.envs.close()
 
     def pretrain(self) -> None:
