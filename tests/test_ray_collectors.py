@@ -41,6 +41,7 @@ def small_cfg(tmp_path, **kw) -> TrainConfig:
         torch_threads=1,
         output_dir=tmp_path,
         synthetic_demos=20,
+        learning_starts=64,
         eval_episodes=2,
         progress=False,
         tensorboard=False,
@@ -130,3 +131,26 @@ def test_two_ray_collectors_train_and_a_killed_one_loses_no_written_episode(loca
         validate_episode(folder.read(i))
     ckpt = torch.load(trainer.run_dir / "checkpoint.pt", weights_only=False)
     assert len(ckpt["collector"]["collectors"]) == 2 and ckpt["episodes_written"] == trainer.episodes_written
+    # the run resumes on Ray collectors from its checkpoint and goes on writing episodes after it
+    more = small_cfg(
+        tmp_path,
+        collectors="ray",
+        num_collectors=2,
+        total_env_steps=220,
+        eval_interval=160,
+        checkpoint_interval=40,
+        weights_every=3,
+        run_name="ray2",
+        resume=trainer.run_dir,
+    )
+    again = Trainer(more)
+    assert (
+        again.episodes_written == ckpt["episodes_written"]
+        and again.learner.updates == ckpt["learner"]["updates"]
+    )
+    try:
+        again.run()
+    finally:
+        again.close()
+    assert again.env_steps >= 220 and again.episodes_written > ckpt["episodes_written"]
+    assert len(EpisodeDir(again.run_dir / "episodes").indices()) == again.episodes_written
