@@ -14,7 +14,7 @@ from mv_maniskill.agents.encoders import (
     make_encoder,
     sample_view_masks,
 )
-from mv_maniskill.agents.networks import TOWERS
+from mv_maniskill.agents.networks import TOWERS, QEnsemble
 
 IMAGE_ENCODERS = [n for n in ENCODERS if n not in PRIVILEGED_ENCODERS]
 
@@ -222,3 +222,26 @@ def test_view_mlp_readout_ignores_masked_views_and_matches_the_linear_one_in_sha
     assert linear.encoder.readout.out_features == enc.readout.out_features == 16
     with pytest.raises(ValueError, match="valid heads are linear, view_mlp"):
         build_qnetwork(encoder, 3, RES, embed_dim=16, state_dim=16, state_readout=True, readout_head="x")
+
+
+def test_an_ensemble_scores_the_mean_probability_of_its_members():
+    torch.manual_seed(0)
+    a = build_qnetwork("mv_towers", 3, RES, embed_dim=16, channels=8).eval()
+    b = build_qnetwork("mv_towers", 3, RES, embed_dim=16, channels=8).eval()
+    obs, act = obs_batch(5, 3, False), torch.rand(5, 4, 6)
+    with torch.no_grad():
+        pa, pb = torch.sigmoid(a(obs, act)), torch.sigmoid(b(obs, act))
+        both = torch.sigmoid(QEnsemble([a, b])(obs, act))
+        torch.testing.assert_close(both, (pa + pb) / 2, rtol=0, atol=1e-6)
+        torch.testing.assert_close(torch.sigmoid(QEnsemble([a])(obs, act)), pa, rtol=0, atol=1e-6)
+        assert not torch.allclose(pa, pb)  # two different members, so the mean is not either one
+        # a view mask reaches every member
+        m = torch.tensor([True, False, False])
+        torch.testing.assert_close(
+            torch.sigmoid(QEnsemble([a, b])(obs, act, m)),
+            (torch.sigmoid(a(obs, act, m)) + torch.sigmoid(b(obs, act, m))) / 2,
+            rtol=0,
+            atol=1e-6,
+        )
+    with pytest.raises(ValueError, match="at least one"):
+        QEnsemble([])

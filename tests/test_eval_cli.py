@@ -143,3 +143,14 @@ def test_video_decodes_to_one_frame_per_observation_with_masked_views_grey(run_d
     assert abs(left.mean() - 128) < 6 and left.std() < 4  # the masked view: grey
     assert abs(frames[0, 28:64, :64].astype(int).mean() - 128) > 20  # a kept view: the (dark) synthetic image
     assert main(args + ["--video", "-1", "--out", str(tmp_path)]) == 2
+
+
+def test_an_ensemble_of_runs_is_evaluated_as_one_agent(run_dir, tmp_path, capsys):
+    args = ["--run", str(run_dir), "--episodes", "2", "--subsets", "left", "--no-progress"]
+    assert main([*args, "--ensemble", str(run_dir)]) == 2
+    assert "pass --out" in capsys.readouterr().err
+    out = tmp_path / "ens"
+    assert main([*args, "--ensemble", str(run_dir), "--out", str(out)]) == 0
+    (row,) = csv.DictReader((out / "eval_subsets.csv").open())
+    one = row["checkpoint"].split("+")
+    assert len(one) == 2 and one[0] == one[1] and int(row["episodes"]) == 2

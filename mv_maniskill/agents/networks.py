@@ -373,3 +373,37 @@ def obs_to_tensors(
     if use_depth:
         out["depth"] = torch.as_tensor(obs["depth"], device=device)
     return out
+
+
+class QEnsemble(nn.Module):
+    """Several trained Q-networks acting as one: the Q-value of an action is the mean of the members'
+    probabilities (each member encodes the observation with its own encoder). An ensemble of
+    independently trained Q-functions averages out the errors of any one of them, the variance
+    between training seeds among them; it has the :class:`QNetwork` interface the policies use."""
+
+    def __init__(self, members: list[QNetwork]):
+        super().__init__()
+        if not members:
+            raise ValueError("an ensemble needs at least one Q-network")
+        if len({m.uses_depth for m in members}) > 1:
+            raise ValueError("the members of an ensemble must all read depth or all not")
+        self.members = nn.ModuleList(members)
+
+    @property
+    def uses_depth(self) -> bool:
+        return self.members[0].uses_depth
+
+    def encode(self, obs: Mapping[str, Tensor], view_mask: Tensor | None = None) -> tuple[State, ...]:
+        return tuple(m.encode(obs, view_mask) for m in self.members)
+
+    def score(self, state: tuple[State, ...], actions: Tensor) -> Tensor:
+        """Logits (B, N): the logit of the members' mean probability."""
+        logits = torch.stack([m.score(s, actions) for m, s in zip(self.members, state)], 1)
+        return mean_probability_logit(
+            logits, torch.ones(logits.shape[:2], dtype=torch.bool, device=logits.device)
+        )
+
+    def forward(self, obs: Mapping[str, Tensor], actions: Tensor, view_mask: Tensor | None = None) -> Tensor:
+        single = actions.dim() == 2
+        out = self.score(self.encode(obs, view_mask), actions[:, None] if single else actions)
+        return out[:, 0] if single else out

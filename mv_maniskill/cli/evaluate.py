@@ -64,6 +64,10 @@ class EvalConfig:
     """Greedy episodes per subset written as MP4 to OUT/videos/<subset>_<k>.mp4 (the views side by
     side, masked views grey, step, gripper, command and outcome on the frame); cells are then
     evaluated afresh, not reused."""
+    ensemble: tuple[Path, ...] = ()
+    """Further run folders whose Q-networks act together with RUN's as one ensemble: an action's
+    value is the mean of the members' Q-value probabilities (same task and views required; needs
+    --out, and the cells are keyed on every member's checkpoint)."""
     video_scale: int = 4
     """Upscaling of the rendered views in the videos (nearest neighbour)."""
     progress: bool = True
@@ -158,6 +162,24 @@ def run(cfg: EvalConfig) -> list[dict]:
     from mv_maniskill.agents.encoders import PRIVILEGED_ENCODERS
 
     tcfg, qnet, _, env_steps = load_run(cfg.run)
+    digest = checkpoint_digest(cfg.run / "checkpoint.pt" if cfg.run.is_dir() else cfg.run)
+    if cfg.ensemble:
+        from mv_maniskill.agents.networks import QEnsemble
+
+        if cfg.out is None:
+            raise ValueError("an ensemble's cells are not one run's; pass --out for them")
+        members, digests = [qnet], [digest]
+        for other in cfg.ensemble:
+            ocfg, oq, _, _ = load_run(other)
+            if (ocfg.task, tuple(ocfg.views)) != (tcfg.task, tuple(tcfg.views)):
+                raise ValueError(
+                    f"ensemble member {other} is {ocfg.task} with views {', '.join(ocfg.views)}; "
+                    f"{cfg.run} is {tcfg.task} with views {', '.join(tcfg.views)}"
+                )
+            members.append(oq)
+            digests.append(checkpoint_digest(other / "checkpoint.pt" if other.is_dir() else other))
+        qnet = QEnsemble(members).eval()
+        digest = "+".join(digests)
     if tcfg.encoder in PRIVILEGED_ENCODERS and not cfg.subsets:
         # a privileged-state agent sees no camera, so every subset would be the same evaluation
         print(f"{tcfg.encoder} reads privileged state, not images: one evaluation, no view subsets")
@@ -168,7 +190,6 @@ def run(cfg: EvalConfig) -> list[dict]:
     cem = acting_cem(tcfg, cfg.cem_samples, cfg.cem_iterations)
     out = cfg.out or (cfg.run if cfg.run.is_dir() else cfg.run.parent)
     out.mkdir(parents=True, exist_ok=True)
-    digest = checkpoint_digest(cfg.run / "checkpoint.pt" if cfg.run.is_dir() else cfg.run)
     same = dict(
         seed=str(cfg.seed),
         checkpoint=digest,
@@ -261,7 +282,8 @@ def run(cfg: EvalConfig) -> list[dict]:
     _plot(
         rows,
         out / "eval_subsets.png",
-        f"{tcfg.task} {tcfg.encoder} after {env_steps} env steps",
+        f"{tcfg.task} {tcfg.encoder} after {env_steps} env steps"
+        + (f", ensemble of {len(cfg.ensemble) + 1}" if cfg.ensemble else ""),
     )
     print(
         f"\n{tcfg.task}, encoder {tcfg.encoder}, {env_steps} env steps, {cfg.episodes} episodes per subset\n"
