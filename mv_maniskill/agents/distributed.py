@@ -123,9 +123,12 @@ class CollectorWorker:
         self.envs.close()
 
 
-def collector_actor(ray: Any, num_cpus: float = 1.0):
-    """:class:`CollectorWorker` as a Ray actor class that Ray restarts when its process dies."""
-    return ray.remote(num_cpus=num_cpus, max_restarts=-1, max_task_retries=0)(CollectorWorker)
+def collector_actor(ray: Any, num_cpus: float = 1.0, num_gpus: float = 0.0):
+    """:class:`CollectorWorker` as a Ray actor class that Ray restarts when its process dies
+    (``num_gpus``: what a GPU-batched env needs; Ray hides the GPUs from actors that ask for none)."""
+    return ray.remote(num_cpus=num_cpus, num_gpus=num_gpus, max_restarts=-1, max_task_retries=0)(
+        CollectorWorker
+    )
 
 
 class RayCollectors:
@@ -157,7 +160,12 @@ class RayCollectors:
         self.ray = init_ray(address, num_cpus)
         self.qnet, self.weights_every = qnet, weights_every
         self.seeds = [seed + 7919 * k for k in range(num)]
-        actor = collector_actor(self.ray, num_cpus=1.0 if num_cpus is None else min(1.0, num_cpus / num))
+        gpu = cfg.backend == "gpu" or str(cfg.device).startswith("cuda")
+        actor = collector_actor(
+            self.ray,
+            num_cpus=1.0 if num_cpus is None else min(1.0, num_cpus / num),
+            num_gpus=1.0 / num if gpu else 0.0,  # the collectors of one pool share a GPU node's GPU
+        )
         self.actors = [
             actor.remote(cfg, state_dim, s, policy_seed + k, cfg.torch_threads)
             for k, s in enumerate(self.seeds)
