@@ -5,10 +5,11 @@
 #   3. train QT-Opt with the mv_dropout encoder for a few hundred steps (offline phase, then online);
 #   4. evaluate it on every subset of the three cameras (the paper's Table I layout);
 #   5. evaluate the shipped agents that learned Stacking I on a few episodes, so there is a working
-#      agent to see within minutes: the image agent (results/stack_large__mv_towers__readout_2k_deep:
-#      three cameras through a pretrained state read-out, 53.5 % over 200 held-out episodes) on every
-#      camera subset, and the privileged-state diagnosis (results/stack_large__state_mlp__offline_cql1,
-#      which reads object positions, not images; 87.0 % over 200).
+#      agent to see within minutes: the image agent (three mv_dropout Q-learning seeds on one pretrained
+#      state read-out of the three cameras, acting as one ensemble: 64 % with all views over 100
+#      held-out episodes, 35-71 % on pairs; results/stack_large__mv_dropout__all50_deep_viewmlp_ensemble3)
+#      on every camera subset, and the privileged-state diagnosis
+#      (results/stack_large__state_mlp__offline_cql1, which reads object positions, not images; 87.0 % over 200).
 # A second run reuses what the first wrote (collection and training resume).
 # Usage: bash scripts/main.sh            (larger: edit STEPS / DEMOS / EVAL_EPISODES below or use the CLIs)
 set -euo pipefail
@@ -30,9 +31,10 @@ TRAIN=(--task "$TASK" --encoder mv_dropout --demo-dir "outputs/demos_$TASK" --nu
 if [ -f "$RUN/checkpoint.pt" ]; then TRAIN+=(--resume "$RUN"); fi
 $B/mv-train "${TRAIN[@]}"
 $B/mv-eval --run "$RUN" --episodes "$EVAL_EPISODES"
-SHIPPED_IMAGE=results/stack_large__mv_towers__readout_2k_deep
+SHIPPED_IMAGE=results/stack_large__mv_dropout__all50_deep_viewmlp  # _q0, _q1, _q2: one ensemble
 echo "[main] the shipped Stacking I image agent ($SHIPPED_IMAGE), on every subset of its cameras:"
-$B/mv-eval --run "$SHIPPED_IMAGE" --episodes "$EVAL_EPISODES" --seed 4000000 --out outputs/shipped_image_agent
+$B/mv-eval --run "${SHIPPED_IMAGE}_q0" --ensemble "${SHIPPED_IMAGE}_q1" "${SHIPPED_IMAGE}_q2" \
+  --episodes "$EVAL_EPISODES" --seed 4000000 --out outputs/shipped_image_agent
 SHIPPED=results/stack_large__state_mlp__offline_cql1
 echo "[main] the shipped Stacking I agent ($SHIPPED; privileged state, a diagnosis, not the image agent):"
 $B/mv-eval --run "$SHIPPED" --episodes "$EVAL_EPISODES" --cem-samples 64 --seed 4000000 --out outputs/shipped_state_agent
