@@ -95,16 +95,15 @@ def test_one_ray_collector_collects_what_the_local_collector_collects(local_ray,
 
 
 def test_two_ray_collectors_train_and_a_killed_one_loses_no_written_episode(local_ray, tmp_path):
-    cfg = small_cfg(
-        tmp_path,
+    ray2 = dict(
         collectors="ray",
         num_collectors=2,
-        total_env_steps=160,
         eval_interval=160,
         checkpoint_interval=40,
         weights_every=3,
         run_name="ray2",
     )
+    cfg = small_cfg(tmp_path, total_env_steps=160, **ray2)
     trainer = Trainer(cfg)
     pool = trainer.collector
     killed: list[int] = []
@@ -132,17 +131,7 @@ def test_two_ray_collectors_train_and_a_killed_one_loses_no_written_episode(loca
     ckpt = torch.load(trainer.run_dir / "checkpoint.pt", weights_only=False)
     assert len(ckpt["collector"]["collectors"]) == 2 and ckpt["episodes_written"] == trainer.episodes_written
     # the run resumes on Ray collectors from its checkpoint and goes on writing episodes after it
-    more = small_cfg(
-        tmp_path,
-        collectors="ray",
-        num_collectors=2,
-        total_env_steps=220,
-        eval_interval=160,
-        checkpoint_interval=40,
-        weights_every=3,
-        run_name="ray2",
-        resume=trainer.run_dir,
-    )
+    more = small_cfg(tmp_path, total_env_steps=220, resume=trainer.run_dir, **ray2)
     again = Trainer(more)
     assert (
         again.episodes_written == ckpt["episodes_written"]

@@ -93,12 +93,9 @@ class CollectorWorker:
         self.collector = Collector(
             self.envs, policy, list(range(len(cfg.views))), cfg.uses_depth, cfg.exploration, seed=seed
         )
-        self.weights_version = -1
 
-    def set_weights(self, weights: dict[str, torch.Tensor], version: int) -> int:
+    def set_weights(self, weights: dict[str, torch.Tensor]) -> None:
         self.qnet.load_state_dict(weights)
-        self.weights_version = version
-        return version
 
     def step(self) -> tuple[list[dict[str, np.ndarray]], int, np.ndarray]:
         """One vector step: the episodes it finished, the collector's transition count, its Q-values."""
@@ -159,7 +156,7 @@ class RayCollectors:
             raise ValueError(f"weights_every must be at least 1, got {weights_every}")
         self.ray = init_ray(address, num_cpus)
         self.qnet, self.weights_every = qnet, weights_every
-        self.seeds = [seed + 7919 * k for k in range(num)]
+        self.seeds = self._seeds(seed, num)
         gpu = cfg.backend == "gpu" or str(cfg.device).startswith("cuda")
         actor = collector_actor(
             self.ray,
@@ -175,8 +172,6 @@ class RayCollectors:
         self.transitions = 0
         self.last_q = np.zeros(num * cfg.num_envs, np.float32)
         self.episodes_since_push = 0
-        self.version = 0
-        self.lost_calls = 0
         self.push_weights(wait=True)
         self.pending: dict[Any, int] = {a.step.remote(): k for k, a in enumerate(self.actors)}
 
@@ -184,11 +179,18 @@ class RayCollectors:
     def num(self) -> int:
         return len(self.actors)
 
+    @staticmethod
+    def _seeds(seed: int, num: int) -> list[int]:
+        return [seed + 7919 * k for k in range(num)]
+
+    def _weights_ref(self) -> Any:
+        """The learner's current weights in the object store (one copy for every actor)."""
+        return self.ray.put({k: v.detach().cpu() for k, v in self.qnet.state_dict().items()})
+
     def push_weights(self, wait: bool = False) -> None:
-        """Send the learner's current weights to every actor (one object-store copy)."""
-        self.version += 1
-        ref = self.ray.put({k: v.detach().cpu() for k, v in self.qnet.state_dict().items()})
-        calls = [a.set_weights.remote(ref, self.version) for a in self.actors]
+        """Send the learner's current weights to every actor."""
+        ref = self._weights_ref()
+        calls = [a.set_weights.remote(ref) for a in self.actors]
         if wait:
             self.ray.get(calls)
         self.episodes_since_push = 0
@@ -197,12 +199,11 @@ class RayCollectors:
         """Actor ``k`` died: Ray restarts its process; give it the weights and a fresh reset seed."""
         self.restarts[k] += 1
         self.counted[k] = 0
-        self.lost_calls += 1
         a = self.actors[k]
-        ref = self.ray.put({n: v.detach().cpu() for n, v in self.qnet.state_dict().items()})
+        ref = self._weights_ref()
         for attempt in range(60):
             try:
-                self.ray.get(a.set_weights.remote(ref, self.version))
+                self.ray.get(a.set_weights.remote(ref))
                 self.ray.get(a.restart.remote(self.seeds[k] + RESTART_SEED_STRIDE * self.restarts[k]))
                 return
             except self.ray.exceptions.RayActorError:
@@ -235,7 +236,7 @@ class RayCollectors:
     def restart(self, seed: int) -> int:
         """Reset every collector (collector ``k`` with ``seed + 7919 k``) and start fresh episodes;
         returns how many transitions of the unfinished episodes were dropped."""
-        self.seeds = [seed + 7919 * k for k in range(self.num)]
+        self.seeds = self._seeds(seed, self.num)
         return int(sum(self._each("restart", self.seeds)))
 
     def state_dict(self) -> dict[str, Any]:
@@ -255,12 +256,12 @@ class RayCollectors:
         """``method`` on every actor (with ``args[k]`` for actor ``k``), recovering dead ones."""
         out = []
         for k, a in enumerate(self.actors):
-            call = getattr(a, method)
+            call_args = [] if args is None else [args[k]]
             try:
-                out.append(self.ray.get(call.remote(*([] if args is None else [args[k]]))))
+                out.append(self.ray.get(getattr(a, method).remote(*call_args)))
             except self.ray.exceptions.RayActorError:
                 self._recover(k)
-                out.append(self.ray.get(call.remote(*([] if args is None else [args[k]]))))
+                out.append(self.ray.get(getattr(a, method).remote(*call_args)))
         return out
 
     def close(self) -> None:

@@ -120,8 +120,10 @@ def acting_cem(tcfg, samples: int | None = None, iterations: int | None = None):
 
 
 def checkpoint_digest(path: Path) -> str:
-    """The first 12 hex digits of the SHA-1 of a checkpoint file: which weights a cell measured."""
-    return hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12]
+    """The first 12 hex digits of the SHA-1 of a checkpoint file (or of a run folder's
+    ``checkpoint.pt``): which weights a cell measured."""
+    path = Path(path)
+    return hashlib.sha1((path / "checkpoint.pt" if path.is_dir() else path).read_bytes()).hexdigest()[:12]
 
 
 def read_rows(path: Path) -> list[dict[str, str]]:
@@ -162,7 +164,7 @@ def run(cfg: EvalConfig) -> list[dict]:
     from mv_maniskill.agents.encoders import PRIVILEGED_ENCODERS
 
     tcfg, qnet, _, env_steps = load_run(cfg.run)
-    digest = checkpoint_digest(cfg.run / "checkpoint.pt" if cfg.run.is_dir() else cfg.run)
+    digest = checkpoint_digest(cfg.run)
     if cfg.ensemble:
         from mv_maniskill.agents.networks import QEnsemble
 
@@ -177,7 +179,7 @@ def run(cfg: EvalConfig) -> list[dict]:
                     f"{cfg.run} is {tcfg.task} with views {', '.join(tcfg.views)}"
                 )
             members.append(oq)
-            digests.append(checkpoint_digest(other / "checkpoint.pt" if other.is_dir() else other))
+            digests.append(checkpoint_digest(other))
         qnet = QEnsemble(members).eval()
         digest = "+".join(digests)
     if tcfg.encoder in PRIVILEGED_ENCODERS and not cfg.subsets:
