@@ -1,7 +1,10 @@
 """Making the tasks: one CPU env (numpy, unbatched, Gymnasium API) or a vector of them.
 
-- ``make_env(task, ...)``: one CPU-simulated env wrapped in ManiSkill's ``CPUGymWrapper``, so it
-  speaks plain Gymnasium (numpy arrays, no env dimension). Gymnasium's ``check_env`` passes on it.
+- ``make_env(task, ...)``: one CPU-simulated env with the paper's observation dict
+  (:class:`mv_maniskill.interface.PaperObservationWrapper`) wrapped in ManiSkill's ``CPUGymWrapper``,
+  so it speaks plain Gymnasium (numpy arrays, no env dimension). Gymnasium's ``check_env`` passes on it.
+  ``gym.make(task, ...)`` gives the task itself, in ManiSkill's observation layout, for ManiSkill's
+  own wrappers and tools.
 - ``make_vec_env(task, num_envs, backend="cpu")``: ``gymnasium.vector.AsyncVectorEnv`` over CPU worker
   processes (ManiSkill's CPU backend holds one env per process); ``backend="gpu"`` instead builds
   ``num_envs`` envs in one process on PhysX GPU simulation with batched rendering, wrapped in
@@ -16,6 +19,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from .interface import PaperObservationWrapper
 from .tasks import check_task
 
 BACKENDS = ("cpu", "gpu")
@@ -53,7 +57,7 @@ def make_env(task: str, *, single_thread: bool = False, **env_kwargs: Any) -> gy
         torch.set_num_threads(1)
     env_kwargs.setdefault("render_backend", "gpu" if _cuda_available() else "cpu")
     env = gym.make(task, num_envs=1, sim_backend="physx_cpu", **env_kwargs)
-    return CPUGymWrapper(sync_time_limit(env))
+    return CPUGymWrapper(PaperObservationWrapper(sync_time_limit(env)))
 
 
 def make_vec_env(task: str, num_envs: int, backend: str = "cpu", **env_kwargs: Any):
@@ -71,7 +75,9 @@ def make_vec_env(task: str, num_envs: int, backend: str = "cpu", **env_kwargs: A
         import mv_maniskill  # noqa: F401
 
         env = sync_time_limit(gym.make(task, num_envs=num_envs, sim_backend="physx_cuda", **env_kwargs))
-        return ManiSkillVectorEnv(env, num_envs, auto_reset=True, ignore_terminations=False)
+        return ManiSkillVectorEnv(
+            PaperObservationWrapper(env), num_envs, auto_reset=True, ignore_terminations=False
+        )
     # lavapipe renders each camera on one thread; more threads per worker only contend for 2 cores
     os.environ.setdefault("LP_NUM_THREADS", "1")
     fns = [partial(make_env, task, single_thread=True, **env_kwargs) for _ in range(num_envs)]

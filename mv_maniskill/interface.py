@@ -19,9 +19,20 @@ displacement is ignored), the gripper command still applies.
 
 Reward: ``-step_penalty`` every step, plus 1.0 on the last step of the episode (terminate command or
 time limit) if the task is solved then.
+
+The tasks themselves return ManiSkill's own observation layout (``agent`` / ``extra`` holding only the
+gripper bit in the visual modes, ``sensor_param``, ``sensor_data`` per camera), so ManiSkill's
+wrappers (``FlattenRGBDObservationWrapper``, ``RecordEpisode``) and baselines read them unchanged;
+:class:`PaperObservationWrapper` turns that layout into the compact dict above, on CPU or GPU-batched
+envs. ``mv_maniskill.envs.make_env`` / ``make_vec_env`` apply it.
 """
 
 from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
 
 CAMERAS: tuple[str, ...] = ("shoulder", "left", "right")
 """The three static, uncalibrated cameras, in observation order."""
@@ -67,3 +78,42 @@ def camera_indices(names: list[str] | tuple[str, ...], available: tuple[str, ...
     if not out:
         raise ValueError(f"no camera given; valid cameras are {', '.join(available)}")
     return out
+
+
+class PaperObservationWrapper(gym.ObservationWrapper):
+    """ManiSkill's visual observation layout -> the paper's ``rgb`` / ``depth`` / ``gripper`` dict.
+
+    Wraps a (batched, torch) ManiSkill env of this package, before ``CPUGymWrapper`` or
+    ``ManiSkillVectorEnv`` (as ManiSkill's own observation wrappers go). ``rgb`` stacks each camera's
+    image in the task's camera order, ``depth`` (millimetres) becomes uint16 with the renderer's
+    negative values cut to 0, ``gripper`` is ``agent/gripper``; ``sensor_param`` (the camera poses)
+    and anything else are dropped. State observation modes pass through unchanged. The env's
+    observation space is updated the ManiSkill way (``update_obs_space``), so wrappers above it agree.
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        base = env.unwrapped
+        self.visual = isinstance(base._init_raw_obs, dict) and "sensor_data" in base._init_raw_obs
+        if self.visual:
+            sensors = base._init_raw_obs["sensor_data"]
+            self.cameras = tuple(getattr(base, "cameras", tuple(sensors)))
+            base.update_obs_space(self.observation(base._init_raw_obs))
+            base.single_observation_space["gripper"] = gym.spaces.Box(0.0, 1.0, (1,), np.float32)
+            del base.observation_space  # ManiSkill's cached batched space, rebuilt from the single one
+
+    def observation(self, observation: Any) -> Any:
+        if not self.visual:
+            return observation
+        import torch
+
+        data = observation["sensor_data"]
+        obs = dict(
+            rgb=torch.stack([data[c]["rgb"] for c in self.cameras], dim=1),
+            gripper=observation["agent"]["gripper"],
+        )
+        if "depth" in data[self.cameras[0]]:
+            obs["depth"] = (
+                torch.stack([data[c]["depth"] for c in self.cameras], dim=1).clamp(min=0).to(torch.uint16)
+            )
+        return obs

@@ -45,6 +45,7 @@ import mv_maniskill  # noqa: F401  (registers the tasks)
 from mv_maniskill import TASKS
 from mv_maniskill.data import atomic_write_text
 from mv_maniskill.envs import sync_time_limit
+from mv_maniskill.interface import PaperObservationWrapper
 
 TRACK_TOL = 0.002
 """Tracking tolerance (m) per 2 cm command on the GPU controller (the CPU test holds 1 mm)."""
@@ -64,7 +65,9 @@ def make(task: str, n: int, sim: str, **kw):
         render_backend="gpu" if sim == "gpu" else "cpu",
         **kw,
     )
-    return ManiSkillVectorEnv(sync_time_limit(env), n, auto_reset=True, ignore_terminations=False)
+    return ManiSkillVectorEnv(
+        PaperObservationWrapper(sync_time_limit(env)), n, auto_reset=True, ignore_terminations=False
+    )
 
 
 class Skip(Exception):

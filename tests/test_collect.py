@@ -67,7 +67,7 @@ def test_episode_file_loads_back_with_the_recorded_contents(tmp_path):
         np.testing.assert_allclose(ep["reward"], expected, atol=1e-6)
         assert ep["rgb"][0].std() > 0  # the cameras see a scene, not a blank image
     # the first frame is the seeded reset: a fresh env reset with the same seed renders the same images
-    env = gym.make(TASK, obs_mode="rgb+depth", resolution=16)
+    env = itf.PaperObservationWrapper(gym.make(TASK, obs_mode="rgb+depth", resolution=16))
     obs, _ = env.reset(seed=11)
     env.close()
     assert np.array_equal(obs["rgb"][0].numpy(), folder.read(1)["rgb"][0])

@@ -29,7 +29,7 @@ def state_env():
 
 @pytest.fixture(scope="module")
 def rgbd_env():
-    env = gym.make(TASK, obs_mode="rgb+depth")
+    env = itf.PaperObservationWrapper(gym.make(TASK, obs_mode="rgb+depth"))
     yield env
     env.close()
 
@@ -50,7 +50,7 @@ def test_make_each_obs_mode(obs_mode):
 
 @pytest.mark.parametrize("resolution", [64, 128])
 def test_cameras_render_the_scene(resolution):
-    env = gym.make(TASK, obs_mode="rgb+depth", resolution=resolution)
+    env = itf.PaperObservationWrapper(gym.make(TASK, obs_mode="rgb+depth", resolution=resolution))
     obs, _ = env.reset(seed=3)
     rgb, depth = obs["rgb"][0].numpy(), obs["depth"][0].numpy()
     assert rgb.shape == (3, resolution, resolution, 3) and rgb.dtype == np.uint8

@@ -127,12 +127,14 @@ def collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None =
     # with all readable state equal), so without it an episode depended on the episodes before it in
     # the process and an extended folder differed from an uninterrupted one (665 of 2,000 episodes).
     # It costs 0.08 -> 0.22 s per state episode, 0.7 -> 1.4 s with 64 px RGB-D (measured under load).
-    env = gym.make(
-        cfg.task,
-        obs_mode=cfg.obs_mode,
-        cameras=cfg.cameras,
-        resolution=cfg.resolution,
-        reconfiguration_freq=1,
+    env = itf.PaperObservationWrapper(
+        gym.make(
+            cfg.task,
+            obs_mode=cfg.obs_mode,
+            cameras=cfg.cameras,
+            resolution=cfg.resolution,
+            reconfiguration_freq=1,
+        )
     )
     try:
         bar = tqdm(total=cfg.episodes, initial=cfg.episodes - len(todo), disable=not cfg.progress, unit="ep")

@@ -6,7 +6,6 @@ Tasks subclass :class:`MVBinEnv` and add their objects (``_load_task``), their r
 
 from __future__ import annotations
 
-from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -388,33 +387,6 @@ class MVBinEnv(BaseEnv):
     def _privileged_state(self) -> dict[str, torch.Tensor]:
         """Object poses for state observations (never part of the image observations)."""
         return dict(tcp_pos=self.agent.tcp_pos)
-
-    @cached_property
-    def single_observation_space(self) -> spaces.Space:
-        if self.obs_mode not in VISUAL_OBS_MODES:
-            return super().single_observation_space
-        v, r = len(self.cameras), self.resolution
-        d = dict(
-            rgb=spaces.Box(0, 255, (v, r, r, 3), np.uint8),
-            gripper=spaces.Box(0.0, 1.0, (1,), np.float32),
-        )
-        if self.obs_mode_struct.visual.depth:
-            d["depth"] = spaces.Box(0, np.iinfo(np.uint16).max, (v, r, r, 1), np.uint16)
-        return spaces.Dict(d)
-
-    def get_obs(self, info: dict | None = None, unflattened: bool = False):
-        if self.obs_mode not in VISUAL_OBS_MODES:
-            return super().get_obs(info, unflattened)
-        data = self._get_obs_sensor_data()
-        obs = dict(
-            rgb=torch.stack([data[c]["rgb"] for c in self.cameras], dim=1),
-            gripper=self.gripper_closed().float()[:, None],
-        )
-        if self.obs_mode_struct.visual.depth:
-            obs["depth"] = (
-                torch.stack([data[c]["depth"] for c in self.cameras], dim=1).clamp(min=0).to(torch.uint16)
-            )
-        return obs
 
     # ------------------------------------------------------------------ action, reward, termination
     def _paper_to_controller(self, action) -> torch.Tensor:
