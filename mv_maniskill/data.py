@@ -98,6 +98,34 @@ def atomic_write_figure(fig, path: str | os.PathLike, dpi: int = 90) -> None:
     atomic_write_bytes(path, lambda f: f.write(buf.getvalue()))
 
 
+def episode_arrays(
+    frames: list[dict[str, np.ndarray]],
+    actions: list,
+    rewards: list,
+    terminated: list,
+    truncated: list,
+    success: bool,
+    seed: int,
+) -> dict[str, np.ndarray]:
+    """One episode in this format from its ``T + 1`` per-step observations (the paper's dict of one env:
+    ``rgb`` [and ``depth``] or ``state``, and ``gripper``) and its ``T`` actions, rewards and ends: the
+    one builder every writer of episodes uses (collector, scripted recorder, synthetic demos)."""
+    key = "state" if "state" in frames[0] else "rgb"
+    ep = {
+        key: np.stack([f[key] for f in frames]).astype(np.float32 if key == "state" else np.uint8),
+        "gripper": np.stack([f["gripper"] for f in frames]).astype(np.float32).reshape(len(frames), 1),
+        "action": np.stack(actions).astype(np.float32),
+        "reward": np.asarray(rewards, np.float32),
+        "terminated": np.asarray(terminated, bool),
+        "truncated": np.asarray(truncated, bool),
+        "success": np.array(bool(success)),
+        "seed": np.array(seed, np.int64),
+    }
+    if "depth" in frames[0]:
+        ep["depth"] = np.stack([f["depth"] for f in frames]).astype(np.uint16)
+    return ep
+
+
 def validate_episode(ep: dict[str, Any]) -> None:
     """Raise ``ValueError`` if ``ep`` does not follow the episode format above."""
     for k in ("gripper", "action", "reward", "terminated", "truncated", "success"):

@@ -23,6 +23,7 @@ from typing import Any, Literal
 import numpy as np
 
 from . import interface as itf
+from .data import episode_arrays
 
 # phases
 ABOVE_PICK, DESCEND_PICK, CLOSE, LIFT, ABOVE_PLACE, DESCEND_PLACE, OPEN, RETREAT, DONE = range(9)
@@ -344,25 +345,17 @@ class Episode:
         return len(self.actions)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        """The episode in the :mod:`mv_maniskill.data` format (needs image observations)."""
-        obs = self.observations
-        if "rgb" in obs[0]:
-            frames = {"rgb": np.stack([o["rgb"] for o in obs]).astype(np.uint8)}
-        else:  # a state episode (obs_mode="state"), for the state_mlp diagnosis
-            frames = {"state": np.stack([o["state"] for o in obs]).astype(np.float32)}
-        ep = {
-            **frames,
-            "gripper": np.stack([o["gripper"] for o in obs]).astype(np.float32).reshape(len(obs), 1),
-            "action": np.stack(self.actions).astype(np.float32),
-            "reward": np.asarray(self.rewards, np.float32),
-            "terminated": np.asarray(self.terminated, bool),
-            "truncated": np.asarray(self.truncated, bool),
-            "success": np.array(self.success),
-            "seed": np.array(self.seed, np.int64),
-        }
-        if "depth" in obs[0]:
-            ep["depth"] = np.stack([o["depth"] for o in obs]).astype(np.uint16)
-        return ep
+        """The episode in the :mod:`mv_maniskill.data` format (recorded with ``record=True``; state
+        episodes, ``obs_mode="state"``, for the state_mlp diagnosis)."""
+        return episode_arrays(
+            self.observations,
+            self.actions,
+            self.rewards,
+            self.terminated,
+            self.truncated,
+            self.success,
+            self.seed,
+        )
 
 
 def run_episode(

@@ -34,7 +34,7 @@ import gymnasium as gym
 import numpy as np
 
 from mv_maniskill import interface
-from mv_maniskill.data import EpisodeDir
+from mv_maniskill.data import EpisodeDir, episode_arrays
 
 ENV_ID = "MVSynthetic-v0"
 VIEW_AXES: tuple[tuple[int, int], ...] = ((0, 1), (1, 2), (0, 2))
@@ -200,19 +200,7 @@ def record_demos(
             terms.append(term)
             truncs.append(trunc)
             done = term or trunc
-        ep = {
-            "rgb": np.stack([f["rgb"] for f in frames]),
-            "gripper": np.stack([f["gripper"] for f in frames]),
-            "action": np.stack(acts),
-            "reward": np.array(rews, np.float32),
-            "terminated": np.array(terms, bool),
-            "truncated": np.array(truncs, bool),
-            "success": np.array(bool(info["success"])),
-            "seed": np.array(ep_seed, np.int64),
-        }
-        if obs_mode == "rgb+depth":
-            ep["depth"] = np.stack([f["depth"] for f in frames])
-        out.write(i, ep)
+        out.write(i, episode_arrays(frames, acts, rews, terms, truncs, bool(info["success"]), ep_seed))
     return out
 
 

@@ -27,6 +27,7 @@ import torch
 from mv_maniskill import interface
 from mv_maniskill.agents.cem import CEMSampler
 from mv_maniskill.agents.networks import QNetwork, obs_to_tensors
+from mv_maniskill.data import episode_arrays
 
 
 @dataclass
@@ -149,20 +150,9 @@ class _EpisodeBuffer:
         self.truncated.append(bool(trunc))
 
     def episode(self, success: bool, seed: int) -> dict[str, np.ndarray]:
-        key = "state" if "state" in self.frames[0] else "rgb"
-        ep = {
-            key: np.stack([f[key] for f in self.frames]),
-            "gripper": np.stack([f["gripper"] for f in self.frames]).astype(np.float32),
-            "action": np.stack(self.actions),
-            "reward": np.array(self.rewards, np.float32),
-            "terminated": np.array(self.terminated, bool),
-            "truncated": np.array(self.truncated, bool),
-            "success": np.array(bool(success)),
-            "seed": np.array(seed, np.int64),
-        }
-        if "depth" in self.frames[0]:
-            ep["depth"] = np.stack([f["depth"] for f in self.frames])
-        return ep
+        return episode_arrays(
+            self.frames, self.actions, self.rewards, self.terminated, self.truncated, success, seed
+        )
 
 
 def _success(info: dict[str, Any], i: int, reward: float) -> bool:
