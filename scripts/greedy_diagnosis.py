@@ -3,8 +3,8 @@
     python scripts/greedy_diagnosis.py --run results/stack_large__state_mlp__cem32 --episodes 20
 
 Rolls greedy CEM episodes of a run's checkpoint in one CPU env and reads the simulator (privileged,
-for diagnosis only) at every step: the tool, the block the task moves (``oracle_held``) and its place
-target (``oracle_targets``). Prints how many episodes reached each milestone in order (tool over the
+for diagnosis only) at every step: the tool, the block the task moves and its place target (the task's
+scripted solution, ``mv_maniskill.scripted.solutions``). Prints how many episodes reached each milestone in order (tool over the
 block, closed low around it, block lifted, block carried over the target, released near it,
 terminated, success), the first step of each, and a step-by-step trace of the first ``--trace``
 episodes. Milestones use the same tolerances for every task (see ``MILESTONES``).
@@ -33,17 +33,20 @@ MILESTONES = (
 
 def run_episode(env, policy, select, seed: int) -> dict:
     from mv_maniskill.interface import TERMINATE
+    from mv_maniskill.scripted import solution_for
 
     u = env.unwrapped
     obs, _ = env.reset(seed=seed)
-    start = u.oracle_held()[0].cpu().numpy().copy()
+    sol = solution_for(env)  # the block the task moves and its target, as the oracle reads them
+    sol.begin(u, np.ones(u.num_envs, bool))
+    start = sol.held(u)[0].cpu().numpy().copy()
     first: dict[str, int] = {}
     trace = []
     closed_prev = False
     for t in range(1000):
         tcp = u.agent.tcp_pos[0].cpu().numpy()
-        block = u.oracle_held()[0].cpu().numpy()
-        target = u.oracle_targets()[1][0].cpu().numpy()
+        block = sol.held(u)[0].cpu().numpy()
+        target = sol.place(u)[0].cpu().numpy()
         a, q = policy.act(select(obs))
         a, q = a[0], float(q[0])
         closed = bool(u.gripper_closed()[0])

@@ -133,3 +133,15 @@ def test_policies_drive_the_unbatched_numpy_env_too():
     ep = run_episode(env, make_policy("MVStackSmall-v1", "oracle"), seed=0)
     env.close()
     assert ep.success and ep.terminated[-1]
+
+
+def test_tasks_hold_nothing_of_the_oracle_and_each_has_a_solution():
+    from mv_maniskill import TASKS
+    from mv_maniskill.scripted import SOLUTIONS, solution_for
+    from mv_maniskill.synthetic import MVSyntheticEnv
+
+    assert len(SOLUTIONS) == len(TASKS)
+    for cls in SOLUTIONS:
+        assert [n for n in dir(cls) if "oracle" in n.lower()] == []
+    with pytest.raises(ValueError, match="no scripted solution for MVSyntheticEnv"):
+        solution_for(MVSyntheticEnv())

@@ -11,6 +11,7 @@ from helpers import put, settle
 import mv_maniskill  # noqa: F401  (registers the tasks)
 from mv_maniskill import scene as sc
 from mv_maniskill.scene import PlacementError, grasp_room, place_with_retries
+from mv_maniskill.scripted import solution_for
 from mv_maniskill.tasks.stack_small import HALF, PLACEMENT_MARGIN
 
 
@@ -90,7 +91,9 @@ def test_seeded_reset_repeats_and_oracle_picks_a_right_block(env):
     u = env.unwrapped
     env.reset(seed=7)
     a = torch.stack([b.pose.p[0] for b in u.blocks]).clone()
-    pick, place = u.oracle_targets()
+    sol = solution_for(env)
+    sol.begin(u, np.ones(1, bool))
+    pick, place = sol.held(u), sol.place(u)
     env.reset(seed=8)
     env.reset(seed=7)
     b = torch.stack([b.pose.p[0] for b in u.blocks])

@@ -8,7 +8,6 @@ from mani_skill.utils.structs.actor import Actor
 from mani_skill.utils.structs.pose import Pose
 
 from .. import scene as sc
-from ..scene import freest_block
 from .base import MVBinEnv
 from .registry import register_task
 
@@ -34,9 +33,6 @@ FIXTURE_WALL_GAP = 0.005
 FIXTURE_DENSITY = 3000.0
 """kg/m^3: about 0.9 kg, 15 times a block, so a dropped block does not shift it but the arm can push it."""
 FIXTURE_FRICTION = 0.8
-GRASP_HEIGHT = 0.015
-"""The oracle grips the blocks this far above their centre: the fingertips (1.5 cm below the tool
-centre) then end 1 cm above the block's mid-height, clear of the slot walls once the block is seated."""
 SEAT_TOL_XY = 0.0045 + 0.002
 """A seated block's centre lies within the clearance (4.5 mm a side) of the slot centre; 2 mm for tilt."""
 SEAT_TOL_Z = 0.005
@@ -113,7 +109,6 @@ class MVInsertionEnv(MVBinEnv):
     def _load_task(self, options: dict) -> None:
         self.blocks = self.build_blocks("block", NUM_BLOCKS, HALF)
         self.fixture = build_fixture(self.scene)
-        self.oracle_block = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
 
     def _initialize_task(self, env_idx: torch.Tensor, options: dict) -> None:
         b = len(env_idx)
@@ -122,8 +117,6 @@ class MVInsertionEnv(MVBinEnv):
         z = self.bin_floor_z("right", env_idx)[:, None] + HALF
         for k, actor in enumerate(self.blocks):
             actor.set_pose(Pose.create_from_pq(p=torch.cat([xy[:, k], z], dim=1), q=q))
-        pos = torch.cat([xy, z[:, None].expand(b, NUM_BLOCKS, 1)], dim=-1)
-        self.oracle_block[env_idx] = freest_block(pos, HALF)
         lim = torch.tensor(FIXTURE_HALF)
         lim = sc.BIN_INNER / 2 - lim - FIXTURE_WALL_GAP
         fxy = self.bin_xy("left", env_idx) + (self.episode_rand(env_idx, 2) * 2 - 1) * lim
@@ -167,24 +160,13 @@ class MVInsertionEnv(MVBinEnv):
             fixture_in_left_bin=fixture_ok,
         )
 
-    # ------------------------------------------------------------------ scripted policies
+    # ------------------------------------------------------------------ privileged state
     def slot_position(self) -> torch.Tensor:
         """(N, 3) world position of a block's centre when seated in the middle slot."""
         local = torch.tensor([0.0, 0.0, BASE + HALF], device=self.device).expand(self.num_envs, 1, 3)
         pose = self.fixture.pose
         rot = pose.to_transformation_matrix()[:, :3, :3]
         return torch.einsum("nij,nkj->nki", rot, local)[:, 0] + pose.p
-
-    def oracle_held(self) -> torch.Tensor:
-        """(N, 3) the grip point on the block the oracle moves (chosen at reset: the freest one)."""
-        p = self._block_positions()[torch.arange(self.num_envs, device=self.device), self.oracle_block]
-        return p + torch.tensor([0.0, 0.0, GRASP_HEIGHT], device=self.device)
-
-    def oracle_targets(self):
-        """Privileged (pick, place) tool positions for the scripted policies: the grip point on the freest
-        block, and the grip point of a block seated in the middle slot."""
-        place = self.slot_position() + torch.tensor([0.0, 0.0, GRASP_HEIGHT], device=self.device)
-        return self.oracle_held(), place
 
     def _privileged_state(self):
         return dict(

@@ -47,14 +47,6 @@ class MVStackLargeEnv(MVBinEnv):
         stacked = self.stacked_in_bin(self.blocks, HALF, "left")
         return dict(success=stacked, right_block_in_left_bin=self.in_bin(self.right_block.pose.p, "left"))
 
-    def oracle_held(self) -> torch.Tensor:
-        """(N, 3) position of the block the oracle moves."""
-        return self.right_block.pose.p
-
-    def oracle_targets(self):
-        """Privileged (pick, place) tool positions for the scripted policies: the right block, and the spot 5 cm above the left block."""
-        return self.oracle_held(), self.on_top_of(self.left_block, HALF)
-
     def _privileged_state(self):
         return dict(
             tcp_pos=self.agent.tcp_pos,

@@ -5,7 +5,6 @@ from __future__ import annotations
 import torch
 from mani_skill.utils.structs.pose import Pose
 
-from ..scene import freest_block
 from .base import MVBinEnv
 from .registry import register_task
 
@@ -34,7 +33,7 @@ class MVStackSmallEnv(MVBinEnv):
 
     Blocks may lie closer than the open fingers need (1.6 cm past each face plus 1.2 cm finger
     thickness along y), so picking the right block is part of the task; the oracle picks the block
-    with the most room beside it along y (:func:`~mv_maniskill.scene.freest_block`).
+    with the most room beside it along y (:func:`mv_maniskill.scripted.solutions.freest_block`).
 
     **Episode:** at most 60 steps (the oracle needs about 38); the terminate command ends it earlier.
 
@@ -49,7 +48,6 @@ class MVStackSmallEnv(MVBinEnv):
         self.right_blocks = self.build_blocks("small_block", NUM_RIGHT + 1, HALF)
         self.left_block = self.right_blocks.pop()
         self.blocks = [*self.right_blocks, self.left_block]
-        self.oracle_block = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
 
     def _initialize_task(self, env_idx: torch.Tensor, options: dict) -> None:
         b = len(env_idx)
@@ -63,8 +61,6 @@ class MVStackSmallEnv(MVBinEnv):
             z = self.bin_floor_z(bin_name, env_idx)[:, None] + HALF
             for k, actor in enumerate(actors):
                 actor.set_pose(Pose.create_from_pq(p=torch.cat([xy[:, k], z], dim=1), q=q))
-        z = self.bin_floor_z("right", env_idx)[:, None, None].expand(b, NUM_RIGHT, 1)
-        self.oracle_block[env_idx] = freest_block(torch.cat([right_xy, z], dim=-1), HALF)
 
     def _right_positions(self) -> torch.Tensor:
         return torch.stack([blk.pose.p for blk in self.right_blocks], dim=1)  # (N, 6, 3)
@@ -73,15 +69,6 @@ class MVStackSmallEnv(MVBinEnv):
         stacked = self.stacked_in_bin(self.blocks, HALF, "left")
         moved = self.in_bin(self._right_positions(), "left").any(dim=1)
         return dict(success=stacked, right_block_in_left_bin=moved)
-
-    def oracle_held(self) -> torch.Tensor:
-        """(N, 3) position of the block the oracle moves (chosen at reset: the freest one)."""
-        return self._right_positions()[torch.arange(self.num_envs, device=self.device), self.oracle_block]
-
-    def oracle_targets(self):
-        """Privileged (pick, place) tool positions for the scripted policies: the freest right block, and
-        the spot 3.8 cm above the left block."""
-        return self.oracle_held(), self.on_top_of(self.left_block, HALF)
 
     def _privileged_state(self):
         return dict(

@@ -2,10 +2,10 @@
 
 :class:`PickPlaceOracle` reads privileged state (object poses, the tool position) from the unwrapped
 env and runs a pick-and-place state machine per env, batched with numpy: move above the object,
-descend, close, lift, carry above the target, descend, open, back off, terminate. A task tells the
-oracle what to pick and where to put it through ``env.oracle_targets()``; a task that also has
-``env.oracle_held()`` (the current grip point of the object being moved) lets the oracle correct
-the place target for where the object sits in the hand.
+descend, close, lift, carry above the target, descend, open, back off, terminate. What to pick and
+where to put it on each task is the task's :class:`~mv_maniskill.scripted.solutions.Solution`
+(chosen from the env on the first step, or given); the grip point it reports while carrying lets the
+oracle correct the place target for where the object sits in the hand.
 
 :class:`DemoPolicy` is the oracle with the errors of a sub-optimal demonstrator (a place error fixed
 per episode, a pick error, missed grasps, drops on the way, early releases, per-step action noise).
@@ -22,8 +22,9 @@ from typing import Any, Literal
 
 import numpy as np
 
-from . import interface as itf
-from .data import episode_arrays
+from .. import interface as itf
+from ..data import episode_arrays
+from .solutions import Solution, solution_for
 
 # phases
 ABOVE_PICK, DESCEND_PICK, CLOSE, LIFT, ABOVE_PLACE, DESCEND_PLACE, OPEN, RETREAT, DONE = range(9)
@@ -78,10 +79,13 @@ class PickPlaceOracle:
     """Batched privileged pick-and-place policy for the MV tasks (CPU or GPU envs).
 
     ``act(env)`` returns a (num_envs, 6) float32 paper action; call ``reset(env_mask)`` when envs reset.
+    ``solution``: the task's :class:`~mv_maniskill.scripted.solutions.Solution`; default the one of the
+    env it first acts on.
     """
 
-    def __init__(self, num_envs: int, config: OracleConfig | None = None):
+    def __init__(self, num_envs: int, config: OracleConfig | None = None, solution: Solution | None = None):
         self.cfg = config or OracleConfig()
+        self.solution = solution
         self.n = num_envs
         self.phase = np.zeros(num_envs, dtype=np.int64)
         self.timer = np.zeros(num_envs, dtype=np.int64)
@@ -102,18 +106,21 @@ class PickPlaceOracle:
         return np.ones(self.n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
 
     def _targets(self, env, tcp: np.ndarray) -> None:
-        pick, place = (_np(t) for t in env.oracle_targets())
+        if self.solution is None:
+            self.solution = solution_for(env)
+        if self.fresh.any():
+            self.solution.begin(env, self.fresh)
+        held = _np(self.solution.held(env))
         # the pick target is re-read only while approaching, so a block that moves as it is grasped is not chased
         upd = self.phase <= DESCEND_PICK
-        self.pick[upd] = pick[upd]
-        self.place[:] = place
-        if hasattr(env, "oracle_held"):
-            # while carrying, aim the held object (not the tool) at the target
-            carrying = (self.phase >= LIFT) & (self.phase <= DESCEND_PLACE)
-            off = tcp - _np(env.oracle_held())
-            off[:, 2] = 0.0
-            ok = carrying & (np.abs(off).max(axis=1) < MAX_HELD_OFFSET)
-            self.held_offset[ok] = off[ok]
+        self.pick[upd] = held[upd]
+        self.place[:] = _np(self.solution.place(env))
+        # while carrying, aim the held object (not the tool) at the target
+        carrying = (self.phase >= LIFT) & (self.phase <= DESCEND_PLACE)
+        off = tcp - held
+        off[:, 2] = 0.0
+        ok = carrying & (np.abs(off).max(axis=1) < MAX_HELD_OFFSET)
+        self.held_offset[ok] = off[ok]
         self.place += self.held_offset
         self.fresh[:] = False
 
@@ -291,7 +298,7 @@ def make_policy(
 ) -> PickPlaceOracle:
     """The scripted policy ``kind`` for ``task`` (oracle settings from :data:`TASK_ORACLE_CONFIGS`
     unless ``oracle`` is given; ``noise`` and ``seed`` are for ``kind="demo"``)."""
-    from .tasks import check_task
+    from ..tasks import check_task
 
     check_task(task)
     cfg = replace(oracle or TASK_ORACLE_CONFIGS.get(task, OracleConfig()))
