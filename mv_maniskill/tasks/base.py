@@ -375,7 +375,7 @@ class MVBinEnv(BaseEnv):
 
     def _get_obs_extra(self, info: dict):
         if self.obs_mode in ("state", "state_dict"):
-            state = self._privileged_state()
+            state = self.privileged_state()
             tcp = state["tcp_pos"]
             for k, v in list(state.items()):  # as ManiSkill's own tasks do (tcp_to_obj_pos)
                 if k != "tcp_pos":
@@ -384,8 +384,11 @@ class MVBinEnv(BaseEnv):
             return state
         return dict()
 
-    def _privileged_state(self) -> dict[str, torch.Tensor]:
-        """Object poses for state observations (never part of the image observations)."""
+    def privileged_state(self) -> dict[str, torch.Tensor]:
+        """The task's privileged state, ``name -> (N, k)`` positions with the tool's (``tcp_pos``) first:
+        what ``obs_mode="state"`` observes (with each object's offset from the tool added), never part
+        of the image observations. Each task overrides it with its objects; scripted solutions read
+        the task's actors directly (``mv_maniskill.scripted.solutions``)."""
         return dict(tcp_pos=self.agent.tcp_pos)
 
     # ------------------------------------------------------------------ action, reward, termination

@@ -168,7 +168,7 @@ class MVInsertionEnv(MVBinEnv):
         rot = pose.to_transformation_matrix()[:, :3, :3]
         return torch.einsum("nij,nkj->nki", rot, local)[:, 0] + pose.p
 
-    def _privileged_state(self):
+    def privileged_state(self):
         return dict(
             tcp_pos=self.agent.tcp_pos,
             blocks_pos=self._block_positions().flatten(1),

@@ -47,7 +47,7 @@ class MVStackLargeEnv(MVBinEnv):
         stacked = self.stacked_in_bin(self.blocks, HALF, "left")
         return dict(success=stacked, right_block_in_left_bin=self.in_bin(self.right_block.pose.p, "left"))
 
-    def _privileged_state(self):
+    def privileged_state(self):
         return dict(
             tcp_pos=self.agent.tcp_pos,
             right_block_pos=self.right_block.pose.p,

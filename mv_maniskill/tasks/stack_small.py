@@ -70,7 +70,7 @@ class MVStackSmallEnv(MVBinEnv):
         moved = self.in_bin(self._right_positions(), "left").any(dim=1)
         return dict(success=stacked, right_block_in_left_bin=moved)
 
-    def _privileged_state(self):
+    def privileged_state(self):
         return dict(
             tcp_pos=self.agent.tcp_pos,
             right_blocks_pos=self._right_positions().flatten(1),
