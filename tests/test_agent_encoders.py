@@ -127,7 +127,7 @@ def test_view_embeddings_are_what_the_encoder_fuses(name):
     assert views.shape == (4, v, 8)
     emb, w = enc(obs["rgb"], None)
     # fused encoders average their views' embeddings; mv_qagg keeps one head per view
-    fused = views if enc.num_heads_per_view else views.mean(1, keepdim=True)
+    fused = views if enc.q_per_view else views.mean(1, keepdim=True)
     torch.testing.assert_close(emb.float(), fused, atol=1e-5, rtol=1e-5)
 
 

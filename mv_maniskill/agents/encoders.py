@@ -67,7 +67,8 @@ def masked_tower(tower: nn.Module, images: Tensor, keep: Tensor, embed_dim: int)
 class Encoder(nn.Module):
     """Base of the encoders: records the views, resolution, embedding size and head count."""
 
-    num_heads_per_view = False
+    q_per_view = False
+    """True where each view gets its own Q-head (Q-aggregate: one Q per view, averaged)."""
     uses_depth = False
     min_views, max_views = 1, 16
 
@@ -99,7 +100,7 @@ class Encoder(nn.Module):
 
     @property
     def num_heads(self) -> int:
-        return self.num_views if self.num_heads_per_view else 1
+        return self.num_views if self.q_per_view else 1
 
     def tower(self, in_channels: int = 3, scale: float = RGB_SCALE) -> nn.Module:
         return TOWERS[self.tower_kind](in_channels, self.resolution, self.embed_dim, self.channels, scale)
@@ -234,7 +235,7 @@ class QAggregateEncoder(Encoder):
     :class:`mv_maniskill.agents.networks.QNetwork`) over the kept views.
     """
 
-    num_heads_per_view = True
+    q_per_view = True
 
     def build(self) -> None:
         self.towers = nn.ModuleList(self.tower() for _ in range(self.num_views))

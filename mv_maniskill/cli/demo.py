@@ -19,7 +19,7 @@ from ..interface import CAMERAS
 
 
 @dataclass
-class DemoConfig:
+class ViewsConfig:
     """Render each task's camera views and measure random-policy stepping speed."""
 
     tasks: tuple[str, ...] = ()
@@ -46,7 +46,7 @@ def _views_row(obs: dict) -> np.ndarray:
     return np.concatenate([top, bottom], axis=0)
 
 
-def run(cfg: DemoConfig) -> dict[str, float]:
+def run(cfg: ViewsConfig) -> dict[str, float]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -101,7 +101,7 @@ def run(cfg: DemoConfig) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     from .common import run_cli
 
-    cfg = tyro.cli(DemoConfig, args=argv)
+    cfg = tyro.cli(ViewsConfig, args=argv)
     return run_cli("mv-demo", lambda: run(cfg))
 
 
