@@ -17,9 +17,11 @@ from mv_maniskill.scripted import DemoConfig, make_policy, run_episode
 KEYS = ("state", "gripper", "action", "reward", "terminated", "truncated", "success", "seed")
 
 
-def _collect(out, episodes: int, task: str) -> None:
-    cfg = collect.CollectConfig(task=task, out=out, episodes=episodes, state=True, progress=False)
-    collect.collect(cfg)
+def _collect(out, episodes: int, task: str, workers: int = 1) -> dict:
+    cfg = collect.CollectConfig(
+        task=task, out=out, episodes=episodes, state=True, progress=False, workers=workers
+    )
+    return collect.collect(cfg)
 
 
 def _same(a: dict, b: dict) -> bool:
@@ -36,6 +38,21 @@ def test_extended_collection_equals_uninterrupted_one(tmp_path, task):
     assert a.indices() == b.indices() == [0, 1, 2]
     for i in range(3):
         assert _same(a.read(i), b.read(i)), f"episode {i} depends on the episodes before it"
+
+
+def test_collection_in_two_processes_writes_the_same_episodes(tmp_path):
+    task = "MVStackLarge-v1"
+    one = _collect(tmp_path / "one", 4, task)
+    seen = []
+    cfg = collect.CollectConfig(
+        task=task, out=tmp_path / "two", episodes=4, state=True, progress=False, workers=2
+    )
+    two = collect.collect(cfg, on_episode=lambda i, ep: seen.append(i))
+    assert two["written"] == 4 and two["successes"] == one["successes"] and sorted(seen) == [0, 1, 2, 3]
+    a, b = EpisodeDir(tmp_path / "one"), EpisodeDir(tmp_path / "two")
+    assert a.meta == b.meta and b.indices() == [0, 1, 2, 3]
+    for i in range(4):
+        assert _same(a.read(i), b.read(i)), f"episode {i} differs when two processes record"
 
 
 def test_reconfigured_env_matches_a_fresh_one():

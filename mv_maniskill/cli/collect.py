@@ -4,11 +4,12 @@ Every episode is one ``episode_XXXXXX.npz`` in the :mod:`mv_maniskill.data` form
 gripper state, actions, rewards, done flags, success), written atomically. Episode ``i`` resets the
 task with seed ``seed + i`` and seeds the demonstrator's errors with it too, so a collection that is
 stopped and started again, or extended with a larger ``--episodes``, holds exactly what one
-uninterrupted run would. A folder written with other settings is refused.
+uninterrupted run would. A folder written with other settings is refused. ``--workers N`` records
+the episodes in N processes (one env each), the same episodes as one process would write.
 
 Example::
 
-    mv-collect --task MVInsertion-v1 --episodes 200 --out demos/insertion
+    mv-collect --task MVInsertion-v1 --episodes 200 --out demos/insertion --workers 2
 """
 
 from __future__ import annotations
@@ -53,6 +54,9 @@ class CollectConfig:
     """Record the privileged state observation instead of images (for the state_mlp diagnosis only)."""
     progress: bool = True
     """Show a progress bar."""
+    workers: int = 1
+    """Processes recording episodes side by side (one env each); every episode is the same as with
+    one process (each depends only on its seed). About one per CPU core."""
 
     def __post_init__(self) -> None:
         self.obs_mode = "state" if self.state else ("rgb+depth" if self.depth else "rgb")
@@ -71,6 +75,8 @@ def validate(cfg: CollectConfig) -> None:
     cfg.noise.check()
     if not 8 <= cfg.resolution <= 1024:
         raise ValueError(f"--resolution must be from 8 to 1024 pixels, got {cfg.resolution}")
+    if cfg.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {cfg.workers}")
 
 
 def folder_meta(cfg: CollectConfig, policy, max_episode_steps: int | None) -> dict:
@@ -101,7 +107,7 @@ def collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None =
 
     import mv_maniskill  # noqa: F401  (registers the tasks)
     from mv_maniskill.data import EpisodeDir
-    from mv_maniskill.scripted import make_policy, run_episode
+    from mv_maniskill.scripted import make_policy
 
     validate(cfg)
     policy = make_policy(cfg.task, cfg.policy, 1, noise=cfg.noise, seed=cfg.seed)
@@ -122,37 +128,100 @@ def collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None =
     summary = dict(written=0, successes=0, held=len(have), out=str(cfg.out))
     if not todo:
         return summary
-    # a fresh PhysX scene every episode: a reset restores every pose, velocity and drive target, yet
-    # the solver keeps history from earlier contacts (impulses differed at the first grasp sub-step
-    # with all readable state equal), so without it an episode depended on the episodes before it in
-    # the process and an extended folder differed from an uninterrupted one (665 of 2,000 episodes).
-    # It costs 0.08 -> 0.22 s per state episode, 0.7 -> 1.4 s with 64 px RGB-D (measured under load).
-    env = itf.PaperObservationWrapper(
-        gym.make(
-            cfg.task,
-            obs_mode=cfg.obs_mode,
-            cameras=cfg.cameras,
-            resolution=cfg.resolution,
-            reconfiguration_freq=1,
-        )
-    )
+    bar = tqdm(total=cfg.episodes, initial=cfg.episodes - len(todo), disable=not cfg.progress, unit="ep")
+
+    def done(i: int, success: bool, arrays: dict | None) -> None:
+        if on_episode is not None:
+            on_episode(i, arrays if arrays is not None else folder.read(i))
+        summary["written"] += 1
+        summary["successes"] += int(success)
+        summary["held"] += 1
+        bar.update(1)
+        bar.set_postfix(success=f"{summary['successes']}/{summary['written']}")
+
     try:
-        bar = tqdm(total=cfg.episodes, initial=cfg.episodes - len(todo), disable=not cfg.progress, unit="ep")
-        for i in todo:
-            ep = run_episode(env, policy, cfg.seed + i, record=True)
-            arrays = ep.to_arrays()
-            folder.write(i, arrays)
-            if on_episode is not None:
-                on_episode(i, arrays)
-            summary["written"] += 1
-            summary["successes"] += int(ep.success)
-            summary["held"] += 1
-            bar.update(1)
-            bar.set_postfix(success=f"{summary['successes']}/{summary['written']}")
-        bar.close()
+        workers = min(cfg.workers, len(todo))
+        if workers == 1:
+            recorder = _Recorder(cfg)
+            try:
+                for i in todo:
+                    done(i, *recorder.record(i, return_arrays=True))
+            finally:
+                recorder.close()
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            ctx = mp.get_context("forkserver")
+            pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_start_worker, initargs=(cfg,))
+            try:
+                for i, success in pool.map(_worker_record, todo):
+                    done(i, success, None)
+            finally:  # on an interrupt, episodes not started are dropped (the finished ones are on disk)
+                pool.shutdown(wait=True, cancel_futures=True)
     finally:
-        env.close()
+        bar.close()
     return summary
+
+
+class _Recorder:
+    """One env and one scripted policy writing episodes of ``cfg`` into ``cfg.out``."""
+
+    def __init__(self, cfg: CollectConfig):
+        import gymnasium as gym
+
+        import mv_maniskill  # noqa: F401  (registers the tasks in worker processes)
+        from mv_maniskill.data import EpisodeDir
+        from mv_maniskill.scripted import make_policy
+
+        self.cfg = cfg
+        self.policy = make_policy(cfg.task, cfg.policy, 1, noise=cfg.noise, seed=cfg.seed)
+        self.folder = EpisodeDir(cfg.out)
+        # a fresh PhysX scene every episode: a reset restores every pose, velocity and drive target, yet
+        # the solver keeps history from earlier contacts (impulses differed at the first grasp sub-step
+        # with all readable state equal), so without it an episode depended on the episodes before it in
+        # the process and an extended folder differed from an uninterrupted one (665 of 2,000 episodes).
+        # It costs 0.08 -> 0.22 s per state episode, 0.7 -> 1.4 s with 64 px RGB-D (measured under load).
+        self.env = itf.PaperObservationWrapper(
+            gym.make(
+                cfg.task,
+                obs_mode=cfg.obs_mode,
+                cameras=cfg.cameras,
+                resolution=cfg.resolution,
+                reconfiguration_freq=1,
+            )
+        )
+
+    def record(self, i: int, return_arrays: bool = False) -> tuple[bool, dict | None]:
+        """Write episode ``i`` (reset seed ``seed + i``); returns its success (and arrays if asked)."""
+        from mv_maniskill.scripted import run_episode
+
+        ep = run_episode(self.env, self.policy, self.cfg.seed + i, record=True)
+        arrays = ep.to_arrays()
+        self.folder.write(i, arrays)
+        return bool(ep.success), (arrays if return_arrays else None)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+_WORKER: _Recorder | None = None
+
+
+def _start_worker(cfg: CollectConfig) -> None:
+    import os
+
+    import torch
+
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    torch.set_num_threads(1)
+    global _WORKER
+    _WORKER = _Recorder(cfg)
+
+
+def _worker_record(i: int) -> tuple[int, bool]:
+    assert _WORKER is not None
+    return i, _WORKER.record(i)[0]
 
 
 def main(argv: list[str] | None = None) -> int:
