@@ -84,3 +84,50 @@ def make_vec_env(task: str, num_envs: int, backend: str = "cpu", **env_kwargs: A
     if num_envs == 1:
         return gym.vector.SyncVectorEnv(fns)
     return gym.vector.AsyncVectorEnv(fns, context="forkserver")
+
+
+def random_actions(rng, num: int | None = None):
+    """Random paper actions (``(6,)``, or ``(num, 6)`` for a vector env): uniform displacements, open /
+    close on 10 % of steps each, terminate on 2 % (so episodes mostly run to the time limit)."""
+    import numpy as np
+
+    shape = (6,) if num is None else (num, 6)
+    a = rng.uniform(-1, 1, shape).astype(np.float32)
+    a[..., 3:] = rng.random((*shape[:-1], 3)) < [0.1, 0.1, 0.02]
+    return a
+
+
+def steps_per_second(
+    env,
+    steps: int,
+    actions=None,
+    warmup: int = 0,
+    seed: int = 0,
+    desc: str | None = None,
+    reset_on_end: bool = True,
+) -> float:
+    """Env transitions per second over ``steps`` timed steps after ``warmup`` untimed ones. A single
+    env is reset when an episode ends (timed) unless ``reset_on_end=False`` (it steps on past the time
+    limit); a vector env resets itself. ``actions``: ``(rng) -> action`` (default
+    :func:`random_actions`); ``desc``: show a progress bar. The one timing loop of ``mv-demo`` and
+    ``scripts/bench_env.py``."""
+    import time
+
+    import numpy as np
+    from tqdm import tqdm
+
+    vector = isinstance(env, gym.vector.VectorEnv)
+    n = env.num_envs if vector else 1
+    rng = np.random.default_rng(seed)
+    if actions is None:
+        actions = (lambda r: random_actions(r, n)) if vector else random_actions
+    env.reset(seed=seed)
+    t0 = 0.0
+    for k in tqdm(range(warmup + steps), desc=desc, disable=desc is None, leave=False):
+        if k == warmup:
+            t0 = time.perf_counter()
+        _, _, term, trunc, _ = env.step(actions(rng))
+        if reset_on_end and not vector and (term or trunc):
+            env.reset()
+    dt = time.perf_counter() - t0
+    return steps * n / dt if dt > 0 else float("nan")

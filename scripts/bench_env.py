@@ -1,6 +1,7 @@
 """Env stepping speed on CPU: MVStackLarge-v1 vs stock ManiSkill StackCube-v1, one and two processes.
 
-Prints a table of steps/s (zero-displacement actions, auto-reset off; resets excluded). Run on an
+Prints a table of steps/s (zero-displacement actions; a single env is not reset, the two-worker
+vector env auto-resets), timed by ``mv_maniskill.envs.steps_per_second``. Run on an
 otherwise idle machine:
 
     .venv/bin/python scripts/bench_env.py
@@ -10,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 os.environ.setdefault("LP_NUM_THREADS", "1")
 
@@ -46,18 +46,15 @@ def _make(name: str, resolution: int):
     return _make_mv(resolution) if name == "mv" else _make_stock(resolution)
 
 
-def _steps_per_s(env, steps: int, envs_per_step: int = 1, warmup: int = 10) -> float:
+def _steps_per_s(env, steps: int, warmup: int = 10) -> float:
     """Env transitions per second over ``steps`` zero actions after ``warmup`` untimed ones; closes ``env``."""
-    env.reset(seed=0)
-    a = np.zeros(env.action_space.shape, np.float32)
-    for _ in range(warmup):
-        env.step(a)
-    t = time.perf_counter()
-    for _ in range(steps):
-        env.step(a)
-    dt = time.perf_counter() - t
-    env.close()
-    return steps * envs_per_step / dt
+    from mv_maniskill.envs import steps_per_second
+
+    zeros = np.zeros(env.action_space.shape, np.float32)
+    try:
+        return steps_per_second(env, steps, actions=lambda rng: zeros, warmup=warmup, reset_on_end=False)
+    finally:
+        env.close()
 
 
 def bench_single(name: str, resolution: int, steps: int) -> float:
@@ -68,7 +65,7 @@ def bench_vector(name: str, resolution: int, steps: int, workers: int) -> float:
     from functools import partial
 
     fns = [partial(_make, name, resolution) for _ in range(workers)]
-    return _steps_per_s(gym.vector.AsyncVectorEnv(fns, context="forkserver"), steps, workers)
+    return _steps_per_s(gym.vector.AsyncVectorEnv(fns, context="forkserver"), steps)
 
 
 def main() -> None:

@@ -191,3 +191,31 @@ def test_exploration_noise_is_in_proportion_to_the_move():
     np.testing.assert_array_equal(out[:, 3:], a[:, 3:])  # no random action at epsilon 0: bits kept
     rand = explore(a, ExplorationConfig(epsilon=1.0, random_terminate_prob=0.0), np.random.default_rng(0))
     assert (rand[:, 5] == 0).all() and 0.45 < rand[:, 3].mean() < 0.55
+
+
+def test_the_timing_loop_steps_exactly_and_resets_single_envs():
+    from mv_maniskill.envs import random_actions, steps_per_second
+
+    class Counting(gym.Wrapper):
+        steps = resets = 0
+
+        def step(self, a):
+            Counting.steps += 1
+            return self.env.step(a)
+
+        def reset(self, **kw):
+            Counting.resets += 1
+            return self.env.reset(**kw)
+
+    env = Counting(MVSyntheticEnv())  # 4-step episodes
+    rate = steps_per_second(env, 10, warmup=2, actions=lambda rng: np.zeros(6, np.float32))
+    assert (
+        rate > 0 and Counting.steps == 12 and Counting.resets == 1 + 3
+    )  # zero moves: every episode runs 4 steps
+    Counting.steps = Counting.resets = 0
+    steps_per_second(env, 10, actions=lambda rng: np.zeros(6, np.float32), reset_on_end=False)
+    assert Counting.steps == 10 and Counting.resets == 1
+    a = random_actions(np.random.default_rng(0), 4000)
+    assert a.shape == (4000, 6) and np.all(np.abs(a[:, :3]) <= 1)
+    assert set(np.unique(a[:, 3:])) <= {0.0, 1.0}
+    np.testing.assert_allclose(a[:, 3:].mean(0), [0.1, 0.1, 0.02], atol=0.015)

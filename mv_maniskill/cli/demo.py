@@ -7,13 +7,11 @@ Example::
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import tyro
-from tqdm import tqdm
 
 from ..interface import CAMERAS
 
@@ -52,7 +50,7 @@ def run(cfg: ViewsConfig) -> dict[str, float]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..envs import check_task, make_env
+    from ..envs import check_task, make_env, steps_per_second
     from ..tasks import TASKS
 
     tasks = cfg.tasks or TASKS
@@ -68,19 +66,7 @@ def run(cfg: ViewsConfig) -> dict[str, float]:
         rows.append(_views_row(obs))
         env.close()
         env = make_env(task, obs_mode="rgb+depth", cameras=cfg.cameras)
-        env.reset(seed=cfg.seed)
-        rng = np.random.default_rng(cfg.seed)
-        n = 0
-        t0 = time.perf_counter()
-        for _ in tqdm(range(cfg.steps), desc=f"{task} random policy", leave=False):
-            a = rng.uniform(-1, 1, 6).astype(np.float32)
-            a[3:] = rng.random(3) < [0.1, 0.1, 0.02]
-            _, _, term, trunc, _ = env.step(a)
-            n += 1
-            if term or trunc:
-                env.reset()
-        dt = time.perf_counter() - t0
-        speeds[task] = n / dt if dt > 0 else float("nan")
+        speeds[task] = steps_per_second(env, cfg.steps, seed=cfg.seed, desc=f"{task} random policy")
         env.close()
         print(
             f"{task}: {speeds[task]:.0f} steps/s (random policy, 3x64x64 rgb+depth, one process, incl. resets)"
