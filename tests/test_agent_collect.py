@@ -90,8 +90,14 @@ def test_synthetic_env_collection_and_eval():
         validate_episode(ep)
         assert ep["rgb"].shape[1:] == (3, 16, 16, 3)
         assert ep["terminated"][-1] or ep["truncated"][-1]
-    out = evaluate(make_synthetic_vec_env(2), policy, [0, 1, 2], 5, seed=1)
-    assert out["eval/episodes"] == 5 and 0 <= out["eval/success"] <= 1
+    got: list = []
+    out = evaluate(make_synthetic_vec_env(2), policy, [0, 1, 2], 5, seed=1, episodes_out=got)
+    assert out["eval/episodes"] == 5 and len(got) == 5
+    for ep in got:  # the success flag is the env's: +1 on the last step exactly when solved
+        validate_episode(ep)
+        assert bool(ep["success"]) == (ep["reward"][-1] > 0.5)
+    assert out["eval/success"] == np.mean([bool(e["success"]) for e in got])
+    assert out["eval/length"] == np.mean([len(e["action"]) for e in got])
 
 
 def test_synthetic_env_no_single_view_determines_the_target():

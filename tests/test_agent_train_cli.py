@@ -161,3 +161,20 @@ def test_settings_added_after_a_run_match_at_their_defaults():
         "tower (checkpoint None, now 'spatial_softmax')",
     ]
     assert config_mismatch(saved, now) != []  # without defaults every missing setting differs
+
+
+def test_two_seeded_runs_give_the_same_run(tmp_path):
+    """The whole Trainer (demos, collection, exploration, updates, evaluation) is a function of its seed."""
+    args = TINY + ["--total-env-steps", "120", "--eval-interval", "60", "--output-dir", str(tmp_path)]
+
+    def metrics(name: str, seed: int) -> list[tuple[str, ...]]:
+        assert main(args + ["--run-name", name, "--seed", str(seed)]) == 0
+        rows = (tmp_path / name / "metrics.csv").read_text().splitlines()
+        return [tuple(r.split(",")) for r in rows[1:] if ",time/" not in r]
+
+    a, b, c = metrics("a", 3), metrics("b", 3), metrics("c", 4)
+    assert len(a) > 20 and a == b
+    assert a != c  # another seed: another run
+    wa, wb = ckpt(tmp_path / "a")["learner"], ckpt(tmp_path / "b")["learner"]
+    for k, v in wa["q"].items():
+        assert torch.equal(v, wb["q"][k]), k

@@ -43,7 +43,7 @@ def test_eval_writes_one_row_per_subset(run_dir, capsys):
     rows = list(csv.DictReader((run_dir / "eval_subsets.csv").open()))
     assert [r["views"] for r in rows] == ["+".join(s) for s in all_subsets(("shoulder", "left", "right"))]
     for r in rows:
-        assert int(r["episodes"]) == 4 and 0.0 <= float(r["success"]) <= 1.0
+        assert int(r["episodes"]) == 4  # success itself: test_eval_of_a_hand_built_q_...
         assert 1 <= float(r["mean_length"]) <= 4  # the synthetic task allows at most 4 steps
         # the run's acting maximiser: act_cem_samples (default 64), not its targets' 16 samples
         assert (int(r["cem_samples"]), int(r["cem_iterations"])) == (64, 3)
@@ -154,3 +154,52 @@ def test_an_ensemble_of_runs_is_evaluated_as_one_agent(run_dir, tmp_path, capsys
     (row,) = csv.DictReader((out / "eval_subsets.csv").open())
     one = row["checkpoint"].split("+")
     assert len(one) == 2 and one[0] == one[1] and int(row["episodes"]) == 2
+
+
+def test_eval_of_a_hand_built_q_gives_the_successes_known_in_advance(tmp_path):
+    """A Q-network whose value is high exactly when the terminate command is on, whatever it sees:
+    greedy episodes end at their first step with the point where it starts (the origin), so an
+    episode succeeds iff its target is the origin lattice point, which the seeds fix in advance."""
+    import numpy as np
+    import torch
+
+    from mv_maniskill.synthetic import MVSyntheticEnv
+
+    assert (
+        train_main(
+            TINY
+            + ["--head-merge", "concat", "--no-layer-norm", "--output-dir", str(tmp_path), "--run-name", "h"]
+        )
+        == 0
+    )
+    run = tmp_path / "h"
+    ck = torch.load(run / "checkpoint.pt", weights_only=False)
+    q = ck["learner"]["q"]
+    first = [k for k in q if k.startswith("heads.0.mlp.") and k.endswith(".weight")]
+    for k in q:
+        if k.startswith("heads."):
+            q[k] = torch.zeros_like(q[k])
+    w0, w1, w2 = first  # [state, action] -> hidden, hidden -> hidden, hidden -> 1
+    q[w0][0, -1] = 1.0  # the last action feature is terminate (raw and canonical alike)
+    q[w1][0, 0] = 1.0
+    q[w2][0, 0] = 10.0
+    q[w2.replace("weight", "bias")][0] = -5.0  # logit 10 * terminate - 5
+    ck["learner"]["q"] = q
+    torch.save(ck, run / "checkpoint.pt")
+
+    seed, per_env = 123, 27
+    expected = 0
+    for i in range(2):  # the vector env seeds env i with seed + i, then each autoreset draws on
+        env = MVSyntheticEnv()
+        env.reset(seed=seed + i)
+        for _ in range(per_env):
+            expected += int(np.all(np.abs(env.target) < env.tolerance))
+            env.reset()
+    assert expected >= 1
+    args = ["--run", str(run), "--episodes", str(2 * per_env), "--seed", str(seed), "--no-progress"]
+    assert main(args + ["--out", str(tmp_path / "ev")]) == 0
+    rows = list(csv.DictReader((tmp_path / "ev" / "eval_subsets.csv").open()))
+    assert len(rows) == 7
+    for r in rows:  # every subset: the same seeds, a policy that ignores the images
+        assert float(r["mean_length"]) == 1.0
+        assert round(float(r["success"]) * 2 * per_env) == expected, r["views"]
