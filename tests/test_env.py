@@ -123,9 +123,10 @@ def test_camera_noise_zero_gives_nominal_and_is_an_option():
     env.close()
 
 
-def test_placement_never_overlaps_walls(state_env):
+@pytest.mark.parametrize("resets", [50, pytest.param(500, marks=pytest.mark.slow)])
+def test_placement_never_overlaps_walls(state_env, resets):
     u = state_env.unwrapped
-    for seed in range(500):
+    for seed in range(resets):
         state_env.reset(seed=seed)
         for blk, name in ((u.right_block, "right"), (u.left_block, "left")):
             d = (blk.pose.p[0] - u.bin_poses[name][0]).numpy()

@@ -89,11 +89,12 @@ def test_fixture_pushed_out_of_the_left_bin_is_not_success(env):
     assert out["block_seated"] and not out["fixture_in_left_bin"] and not out["success"]
 
 
-def test_fixture_and_blocks_placement_over_resets(env):
+@pytest.mark.parametrize("resets", [50, pytest.param(200, marks=pytest.mark.slow)])
+def test_fixture_and_blocks_placement_over_resets(env, resets):
     u = env.unwrapped
     lim = np.array(sc.BIN_INNER / 2 - np.array(ins.FIXTURE_HALF) - ins.FIXTURE_WALL_GAP) + 1e-4
     seen = []
-    for seed in range(200):
+    for seed in range(resets):
         env.reset(seed=seed)
         f = u.fixture.pose.p[0].numpy()
         d = f - u.bin_poses["left"][0].numpy()
