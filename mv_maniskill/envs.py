@@ -5,6 +5,8 @@
   so it speaks plain Gymnasium (numpy arrays, no env dimension). Gymnasium's ``check_env`` passes on it.
   ``gym.make(task, ...)`` gives the task itself, in ManiSkill's observation layout, for ManiSkill's
   own wrappers and tools.
+- Both take the plain Gymnasium check task ``MVSynthetic-v0`` too (already numpy and in the paper's
+  layout; its vector env is a ``SyncVectorEnv``, the env costs microseconds a step).
 - ``make_vec_env(task, num_envs, backend="cpu")``: ``gymnasium.vector.AsyncVectorEnv`` over CPU worker
   processes (ManiSkill's CPU backend holds one env per process); ``backend="gpu"`` instead builds
   ``num_envs`` envs in one process on PhysX GPU simulation with batched rendering, wrapped in
@@ -20,7 +22,7 @@ from typing import Any
 import gymnasium as gym
 
 from .interface import PaperObservationWrapper
-from .tasks import check_task
+from .tasks import check_task, is_simulated
 
 BACKENDS = ("cpu", "gpu")
 
@@ -52,7 +54,9 @@ def make_env(task: str, *, single_thread: bool = False, **env_kwargs: Any) -> gy
 
     import mv_maniskill  # noqa: F401  (registers the tasks in worker processes)
 
-    check_task(task)
+    check_task(task, simulated=False)
+    if not is_simulated(task):
+        return gym.make(task, **env_kwargs)
     if single_thread:
         torch.set_num_threads(1)
     env_kwargs.setdefault("render_backend", "gpu" if _cuda_available() else "cpu")
@@ -62,11 +66,15 @@ def make_env(task: str, *, single_thread: bool = False, **env_kwargs: Any) -> gy
 
 def make_vec_env(task: str, num_envs: int, backend: str = "cpu", **env_kwargs: Any):
     """``num_envs`` copies of ``task``: worker processes on CPU, or one batched GPU simulation."""
-    check_task(task)
+    check_task(task, simulated=False)
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; valid backends are {', '.join(BACKENDS)}")
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+    if not is_simulated(task):
+        if backend != "cpu":
+            raise ValueError(f"{task} is not simulated; it has only the cpu backend")
+        return gym.vector.SyncVectorEnv([partial(gym.make, task, **env_kwargs) for _ in range(num_envs)])
     if backend == "gpu":
         if not _cuda_available():
             raise RuntimeError("backend 'gpu' needs a CUDA device and none was found; use backend 'cpu'")

@@ -35,6 +35,7 @@ import numpy as np
 
 from mv_maniskill import interface
 from mv_maniskill.data import EpisodeDir, episode_arrays
+from mv_maniskill.tasks.registry import register_task
 
 ENV_ID = "MVSynthetic-v0"
 VIEW_AXES: tuple[tuple[int, int], ...] = ((0, 1), (1, 2), (0, 2))
@@ -43,6 +44,7 @@ MISSING_AXIS: tuple[int, ...] = (2, 0, 1)
 VIEW_TINT: tuple[int, ...] = (0, 80, 160)
 
 
+@register_task(ENV_ID, simulated=False, resolution=16)
 class MVSyntheticEnv(gym.Env):
     """The synthetic multi-view reaching task described in the module docstring."""
 
@@ -202,12 +204,3 @@ def record_demos(
             done = term or trunc
         out.write(i, episode_arrays(frames, acts, rews, terms, truncs, bool(info["success"]), ep_seed))
     return out
-
-
-def make_synthetic_vec_env(num_envs: int, **env_kwargs: Any) -> gym.vector.VectorEnv:
-    """A ``SyncVectorEnv`` of :class:`MVSyntheticEnv` with Gymnasium's default (next-step) autoreset."""
-    return gym.vector.SyncVectorEnv([lambda: MVSyntheticEnv(**env_kwargs) for _ in range(num_envs)])
-
-
-if ENV_ID not in gym.registry:
-    gym.register(ENV_ID, entry_point=MVSyntheticEnv)

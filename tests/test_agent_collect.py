@@ -8,7 +8,8 @@ import torch
 from mv_maniskill.agents import CEMSampler, build_qnetwork
 from mv_maniskill.agents.collect import Collector, ExplorationConfig, QPolicy, evaluate
 from mv_maniskill.data import validate_episode
-from mv_maniskill.synthetic import MVSyntheticEnv, make_synthetic_vec_env
+from mv_maniskill.envs import make_vec_env
+from mv_maniskill.synthetic import MVSyntheticEnv
 
 
 class CountingEnv(gym.Env):
@@ -80,7 +81,7 @@ def test_restart_drops_unfinished_episodes_and_starts_whole_ones(mode):
 
 
 def test_synthetic_env_collection_and_eval():
-    envs = make_synthetic_vec_env(3)
+    envs = make_vec_env("MVSynthetic-v0", 3)
     qnet = build_qnetwork("mv_qagg", 3, 16, embed_dim=8, channels=4)
     policy = QPolicy(qnet, CEMSampler(), torch.Generator().manual_seed(0))
     col = Collector(envs, policy, [0, 1, 2], explore_config=ExplorationConfig(epsilon=1.0), seed=0)
@@ -91,7 +92,7 @@ def test_synthetic_env_collection_and_eval():
         assert ep["rgb"].shape[1:] == (3, 16, 16, 3)
         assert ep["terminated"][-1] or ep["truncated"][-1]
     got: list = []
-    out = evaluate(make_synthetic_vec_env(2), policy, [0, 1, 2], 5, seed=1, episodes_out=got)
+    out = evaluate(make_vec_env("MVSynthetic-v0", 2), policy, [0, 1, 2], 5, seed=1, episodes_out=got)
     assert out["eval/episodes"] == 5 and len(got) == 5
     for ep in got:  # the success flag is the env's: +1 on the last step exactly when solved
         validate_episode(ep)

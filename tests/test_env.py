@@ -302,7 +302,7 @@ def test_a_task_registers_once_with_maniskill_and_the_package_list():
     from mani_skill.utils.registration import REGISTERED_ENVS
 
     from mv_maniskill.envs import check_task
-    from mv_maniskill.tasks import TASKS, MVStackLargeEnv, register_task
+    from mv_maniskill.tasks import ALL_TASKS, TASKS, MVStackLargeEnv, register_task
 
     assert TASKS == ["MVStackLarge-v1", "MVStackSmall-v1", "MVInsertion-v1"]
     assert all(t in REGISTERED_ENVS and t in gym.registry for t in TASKS)
@@ -317,5 +317,26 @@ def test_a_task_registers_once_with_maniskill_and_the_package_list():
         assert "MVRegistryProbe-v0" in gym.registry
     finally:
         TASKS.remove("MVRegistryProbe-v0")
+        ALL_TASKS.remove("MVRegistryProbe-v0")
         REGISTERED_ENVS.pop("MVRegistryProbe-v0", None)
         gym.registry.pop("MVRegistryProbe-v0", None)
+
+
+def test_the_synthetic_task_registers_on_import_and_makes_like_the_others():
+    from mv_maniskill.envs import make_env, make_vec_env
+    from mv_maniskill.tasks import ALL_TASKS, DEFAULT_RESOLUTION, TASKS, check_task
+
+    assert ALL_TASKS == [*TASKS, "MVSynthetic-v0"] and DEFAULT_RESOLUTION["MVSynthetic-v0"] == 16
+    env = make_env("MVSynthetic-v0", obs_mode="rgb+depth", cameras=("left", "right"))
+    obs, _ = env.reset(seed=0)
+    assert obs["rgb"].shape == (2, 16, 16, 3) and env.observation_space.contains(obs)
+    venv = make_vec_env("MVSynthetic-v0", 3)
+    obs, _ = venv.reset(seed=0)
+    assert obs["rgb"].shape == (3, 3, 16, 16, 3)
+    with pytest.raises(ValueError, match="only the cpu backend"):
+        make_vec_env("MVSynthetic-v0", 2, backend="gpu")
+    # the robot-only tools take the simulated tasks, with one message naming them
+    with pytest.raises(ValueError, match="unknown task 'MVSynthetic-v0'; valid tasks are MVStackLarge-v1, "):
+        check_task("MVSynthetic-v0")
+    with pytest.raises(ValueError, match="unknown task 'MVNope-v1'; valid tasks are .*MVSynthetic-v0"):
+        make_env("MVNope-v1")

@@ -52,8 +52,9 @@ from mv_maniskill.data import (
     atomic_write_text,
 )
 from mv_maniskill.envs import BACKENDS
+from mv_maniskill.synthetic import ENV_ID as SYNTHETIC_TASK
+from mv_maniskill.tasks import DEFAULT_RESOLUTION, check_task, is_simulated
 
-SYNTHETIC_TASK = "MVSynthetic-v0"
 RESUMABLE_CHANGES = frozenset(
     {
         "resume",
@@ -213,7 +214,7 @@ class TrainConfig:
             self.views = ("shoulder",) if self.encoder in SINGLE_VIEW_ENCODERS else interface.CAMERAS
         self.views = tuple(self.views)
         if self.resolution is None:
-            self.resolution = 16 if self.task == SYNTHETIC_TASK else 64
+            self.resolution = DEFAULT_RESOLUTION.get(self.task, 64)
 
     @property
     def obs_mode(self) -> str:
@@ -241,9 +242,13 @@ class TrainConfig:
             raise UsageError(
                 f"encoder {self.encoder} takes {cls.max_views} view(s), got {len(self.views)}: {', '.join(self.views)}"
             )
-        if self.encoder in PRIVILEGED_ENCODERS and self.task == SYNTHETIC_TASK:
+        try:
+            check_task(self.task, simulated=False)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+        if self.encoder in PRIVILEGED_ENCODERS and not is_simulated(self.task):
             raise UsageError(
-                f"{self.encoder} needs a simulated task with a state observation, not {SYNTHETIC_TASK}"
+                f"{self.encoder} needs a simulated task with a state observation, not {self.task}"
             )
         if self.demo_dir is not None and not (Path(self.demo_dir) / "meta.json").exists():
             raise UsageError(
@@ -252,7 +257,7 @@ class TrainConfig:
         if self.pretrain_updates < 0:
             raise UsageError(f"pretrain_updates must be at least 0, got {self.pretrain_updates}")
         if self.pretrain_updates > 0:
-            if self.encoder in PRIVILEGED_ENCODERS or self.task == SYNTHETIC_TASK:
+            if self.encoder in PRIVILEGED_ENCODERS or not is_simulated(self.task):
                 raise UsageError(
                     "pretrain_updates trains an image encoder on a simulated task's state labels"
                 )
@@ -367,18 +372,8 @@ class TrainConfig:
 def make_envs(cfg: TrainConfig, num_envs: int, **env_kwargs: Any):
     """The vector env of ``cfg.task`` rendering only the agent's views, at its resolution and obs mode
     (``env_kwargs``: further task settings, e.g. ``camera_noise`` and ``bin_noise`` for a drift test)."""
-    if cfg.task == SYNTHETIC_TASK:
-        if env_kwargs:
-            raise UsageError(f"{SYNTHETIC_TASK} takes no task settings, got {', '.join(env_kwargs)}")
-        from mv_maniskill.synthetic import make_synthetic_vec_env
+    from mv_maniskill.envs import make_vec_env
 
-        return make_synthetic_vec_env(
-            num_envs, resolution=cfg.resolution, obs_mode=cfg.obs_mode, cameras=cfg.views
-        )
-    try:
-        from mv_maniskill.envs import make_vec_env
-    except ImportError as e:
-        raise UsageError(f"unknown task {cfg.task!r}: only {SYNTHETIC_TASK} is available ({e})") from None
     try:
         return make_vec_env(
             cfg.task,

@@ -5,16 +5,21 @@ order is the registration order of :data:`TASKS` (the paper's: Stacking I, Stack
 """
 
 from .base import MVBinEnv
-from .registry import TASKS, check_task, register_task
+from .registry import ALL_TASKS, DEFAULT_RESOLUTION, TASKS, check_task, is_simulated, register_task
 
 # isort: off
 from .stack_large import MVStackLargeEnv
 from .stack_small import MVStackSmallEnv
 from .insertion import MVInsertionEnv
+from ..synthetic import MVSyntheticEnv
 # isort: on
 
 __all__ = [
+    "ALL_TASKS",
+    "DEFAULT_RESOLUTION",
     "MVBinEnv",
+    "MVSyntheticEnv",
+    "is_simulated",
     "MVInsertionEnv",
     "MVStackLargeEnv",
     "MVStackSmallEnv",
