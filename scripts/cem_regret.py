@@ -21,7 +21,7 @@ import torch
 from mv_maniskill.agents.cem import CEMConfig, CEMSampler
 from mv_maniskill.agents.networks import obs_to_tensors
 from mv_maniskill.agents.replay import select_episode_views
-from mv_maniskill.agents.trainer import load_run
+from mv_maniskill.agents.run import load_run
 from mv_maniskill.data import EpisodeDir
 
 SETTINGS = {

@@ -29,7 +29,7 @@ import torch
 
 from mv_maniskill.agents.augment import random_shift
 from mv_maniskill.agents.pretrain import paired_states
-from mv_maniskill.agents.trainer import load_run
+from mv_maniskill.agents.run import load_run
 from mv_maniskill.data import EpisodeDir
 
 NAMES = ["tool", "pick block", "target block", "pick - tool", "target - tool"]

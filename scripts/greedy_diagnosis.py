@@ -95,7 +95,7 @@ def main() -> None:
     args = p.parse_args()
 
     from mv_maniskill.agents.collect import QPolicy, select_views
-    from mv_maniskill.agents.trainer import load_run
+    from mv_maniskill.agents.run import load_run
     from mv_maniskill.cli.evaluate import acting_cem
     from mv_maniskill.envs import make_env
 

@@ -22,7 +22,7 @@ import torch
 import mv_maniskill  # noqa: F401  (registers the tasks)
 from mv_maniskill.agents.collect import QPolicy, select_views
 from mv_maniskill.agents.pretrain import state_positions
-from mv_maniskill.agents.trainer import load_run
+from mv_maniskill.agents.run import load_run
 from mv_maniskill.cli.evaluate import acting_cem, wilson_interval
 
 

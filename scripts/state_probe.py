@@ -92,7 +92,7 @@ def main() -> None:
     if args.from_run:
         from pathlib import Path
 
-        from mv_maniskill.agents.trainer import load_run
+        from mv_maniskill.agents.run import load_run
 
         tcfg, qnet, _, _ = load_run(Path(args.from_run))
         if not getattr(tcfg, "state_readout", False):

@@ -148,7 +148,8 @@ def test_unknown_tower_is_one_line(tmp_path, capsys):
 
 
 def test_settings_added_after_a_run_match_at_their_defaults():
-    from mv_maniskill.agents.trainer import TrainConfig, config_mismatch
+    from mv_maniskill.agents.run import config_mismatch
+    from mv_maniskill.agents.trainer import TrainConfig
 
     now = TrainConfig(task="MVSynthetic-v0").to_dict()
     defaults = TrainConfig(task="MVSynthetic-v0").to_dict()
@@ -178,3 +179,34 @@ def test_two_seeded_runs_give_the_same_run(tmp_path):
     wa, wb = ckpt(tmp_path / "a")["learner"], ckpt(tmp_path / "b")["learner"]
     for k, v in wa["q"].items():
         assert torch.equal(v, wb["q"][k]), k
+
+
+def test_config_json_round_trips_every_setting(tmp_path):
+    import json
+
+    from mv_maniskill.agents.cem import CEMConfig
+    from mv_maniskill.agents.learner import LearnerConfig
+    from mv_maniskill.agents.run import RunFolder
+    from mv_maniskill.agents.trainer import TrainConfig
+
+    cfg = TrainConfig(
+        task="MVStackLarge-v1",
+        encoder="sv_shoulder",
+        demo_dir=Path("demos/x"),
+        dropout_all_views=None,
+        learner=LearnerConfig(gamma=0.95, n_step=3, precision="bfloat16"),
+        cem=CEMConfig(num_samples=48),
+        act_cem_samples=None,
+    )
+    run = RunFolder(tmp_path / "r")
+    run.create()
+    run.write_config(cfg)
+    back = TrainConfig.from_dict(json.loads(run.config_path.read_text()))
+    assert back == cfg and isinstance(back.demo_dir, Path) and back.views == ("shoulder",)
+    # a run written before a setting existed keeps what it did then, not today's default
+    old = cfg.to_dict()
+    for k in ("layer_norm", "action_features", "act_cem_samples"):
+        del old[k]
+    legacy = TrainConfig.from_dict(old)
+    assert (legacy.layer_norm, legacy.action_features, legacy.act_cem_samples) == (False, "raw", None)
+    assert TrainConfig().layer_norm is True

@@ -260,7 +260,7 @@ def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demo
     assert all(torch.equal(q3[k], q[k]) for k in fixed)
     # the per-view MLP read-out trains in pretraining and loads back with its run
     assert train_main([*full, "--state-readout", "--readout-head", "view_mlp", "--run-name", "ro_mlp"]) == 0
-    from mv_maniskill.agents.trainer import load_run
+    from mv_maniskill.agents.run import load_run
 
     cfg_mlp, qnet_mlp, _, _ = load_run(tmp_path / "ro_mlp")
     assert cfg_mlp.readout_head == "view_mlp" and qnet_mlp.encoder.readout.per_view

@@ -18,11 +18,8 @@ reset). Bad settings raise :class:`UsageError` (a ``ValueError``) with a one-lin
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import json
 import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -44,34 +41,17 @@ from mv_maniskill.agents.encoders import (
 from mv_maniskill.agents.learner import Learner, LearnerConfig, set_deterministic
 from mv_maniskill.agents.networks import ACTION_FEATURES, CHANNELS, EMBED_DIM, MERGES, TOWERS
 from mv_maniskill.agents.replay import EpisodeReplay
-from mv_maniskill.data import (
-    EpisodeDir,
-    atomic_write_bytes,
-    atomic_write_csv,
-    atomic_write_figure,
-    atomic_write_text,
+from mv_maniskill.agents.run import (
+    RunFolder,
+    UsageError,
+    config_dict,
+    dataclass_from_dict,
+    load_run,
 )
+from mv_maniskill.data import EpisodeDir
 from mv_maniskill.envs import BACKENDS
 from mv_maniskill.synthetic import ENV_ID as SYNTHETIC_TASK
 from mv_maniskill.tasks import DEFAULT_RESOLUTION, check_task, is_simulated
-
-RESUMABLE_CHANGES = frozenset(
-    {
-        "resume",
-        "total_env_steps",
-        "output_dir",
-        "run_name",
-        "progress",
-        "torch_threads",
-        "offline_eval_interval",
-        "ray_address",
-    }
-)
-"""Config fields that may differ between a checkpoint and the run resuming it."""
-
-
-class UsageError(ValueError):
-    """A user mistake reported as one line on stderr with exit code 2."""
 
 
 @dataclass
@@ -365,7 +345,21 @@ class TrainConfig:
         ).to(self.device)
 
     def to_dict(self) -> dict[str, Any]:
-        return json.loads(json.dumps(dataclasses.asdict(self), default=str))
+        return config_dict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        """The config ``to_dict`` wrote (``config.json``, a checkpoint's ``config``), field for field;
+        settings a run predates take :data:`LEGACY_SETTINGS`, else their default."""
+        return dataclass_from_dict(cls, d, LEGACY_SETTINGS)
+
+
+LEGACY_SETTINGS: dict[str, Any] = {
+    "act_cem_samples": None,  # runs from before it act with their cem
+    "layer_norm": False,  # runs from before LayerNorm existed have none
+    "action_features": "raw",  # runs from before canonical features
+}
+"""What runs written before a setting existed did, where that is not the setting's default now."""
 
 
 # -- environments ----------------------------------------------------------------------------------
@@ -405,199 +399,6 @@ def max_episode_steps(envs) -> int:
     return 100
 
 
-# -- logging ---------------------------------------------------------------------------------------
-class MetricsLog:
-    """Append-only long-format CSV: ``env_step,update,key,value``; with ``tensorboard_dir``, the same
-    scalars as TensorBoard event files too (step = updates, the one counter that always grows; env
-    steps are the scalar ``progress/env_steps``)."""
-
-    HEADER = ["env_step", "update", "key", "value"]
-
-    def __init__(self, path: Path, tensorboard_dir: Path | None = None):
-        self.path = path
-        if not path.exists():
-            atomic_write_text(path, ",".join(self.HEADER) + "\n")
-        self.tensorboard_dir = tensorboard_dir
-        self.writer = None
-        self.purge_step: int | None = None
-
-    def truncate_after(self, env_step: int, update: int | None = None) -> None:
-        """Drop rows logged after ``env_step`` (or after ``update`` updates): they belong to a run
-        killed after its last checkpoint. TensorBoard's events past ``update`` are purged as well."""
-        rows = [
-            r
-            for r in self.rows()
-            if int(r["env_step"]) <= env_step and (update is None or int(r["update"]) <= update)
-        ]
-        atomic_write_csv(self.path, rows, self.HEADER)
-        self.close()  # the next write reopens the event files, purging what lies past ``update``
-        self.purge_step = None if update is None else update + 1
-
-    def _tensorboard(self):
-        """The event-file writer, opened on first use (None without ``tensorboard_dir``)."""
-        if self.writer is None and self.tensorboard_dir is not None:
-            try:
-                from torch.utils.tensorboard import SummaryWriter
-            except ImportError:  # tensorboard is a dependency; a broken install only loses the events
-                warnings.warn("tensorboard is not installed; metrics go to metrics.csv only", stacklevel=3)
-                self.tensorboard_dir = None
-                return None
-            self.writer = SummaryWriter(str(self.tensorboard_dir), purge_step=self.purge_step)
-            self.purge_step = None
-        return self.writer
-
-    def log(self, env_step: int, update: int, metrics: dict[str, float]) -> None:
-        with open(self.path, "a", newline="") as f:
-            w = csv.writer(f, lineterminator="\n")
-            for k, v in metrics.items():
-                w.writerow([env_step, update, k, f"{v:.6g}"])
-        writer = self._tensorboard()
-        if writer is not None:
-            writer.add_scalar("progress/env_steps", env_step, update)
-            for k, v in metrics.items():
-                writer.add_scalar(k, v, update)
-            writer.flush()
-
-    def close(self) -> None:
-        if self.writer is not None:
-            self.writer.close()
-            self.writer = None
-
-    def rows(self) -> list[dict[str, str]]:
-        with open(self.path, newline="") as f:
-            return [r for r in csv.DictReader(f) if r.get("value") not in (None, "")]
-
-
-def plot_curve(log: MetricsLog, path: Path, title: str) -> None:
-    """Draw the learning curve to ``path`` (PNG): success against env steps and against wall time,
-    Q-values against the Monte-Carlo returns of the same replay samples (over-estimation shows as a
-    gap), and the greedy episodes' length and share ended by the terminate command."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    series: dict[str, list[tuple[float, float]]] = {}
-    wall: dict[float, float] = {}
-    for r in log.rows():
-        x = float(r["update"] if r["key"].startswith(("losses/", "q/", "offline/")) else r["env_step"])
-        series.setdefault(r["key"], []).append((x, float(r["value"])))
-        if r["key"] == "time/total_s":
-            wall[float(r["env_step"])] = float(r["value"]) / 60
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
-    (a1, a2), (a3, a4) = axes
-    for key in ("eval/success", "collect/success"):
-        if key in series:
-            xs, ys = zip(*series[key])
-            style = dict(marker="o") if key.startswith("eval") else {}
-            a1.plot(xs, ys, label=key, **style)
-            pts = [(wall[x], y) for x, y in series[key] if x in wall]
-            if pts:
-                a2.plot(*zip(*pts), label=key, **style)
-    a1.set_xlabel("env steps")
-    a2.set_xlabel("wall time (min, all sessions of the run)")
-    for a in (a1, a2):
-        a.set_ylabel("success rate")
-        a.set_ylim(-0.02, 1.02)
-        if a.get_legend_handles_labels()[0]:  # nothing to label before the first evaluation
-            a.legend(fontsize=8)
-    for key in ("q/mean", "q/target_mean", "q/mc_return_mean", "q/random_action_mean"):
-        if key in series:
-            xs, ys = zip(*series[key])
-            a3.plot(xs, ys, label=key, lw=0.9)
-    if "offline/success" in series:  # greedy success during the offline phase, against updates
-        xs, ys = zip(*series["offline/success"])
-        a3.plot(xs, ys, "k--", marker=".", label="greedy success (offline phase)")
-    a3.set_xlabel("updates")
-    a3.set_ylabel("Q / return on replay batches")
-    a3.legend(fontsize=8)
-    if "eval/length" in series:
-        xs, ys = zip(*series["eval/length"])
-        a4.plot(xs, ys, marker="o", label="eval/length")
-        a4.set_ylabel("greedy episode length (steps)")
-    if "eval/terminated" in series:
-        b = a4.twinx()
-        xs, ys = zip(*series["eval/terminated"])
-        b.plot(xs, ys, marker="s", color="tab:red", label="eval/terminated")
-        b.set_ylim(-0.02, 1.02)
-        b.set_ylabel("share ended by terminate", color="tab:red")
-    a4.set_xlabel("env steps")
-    fig.suptitle(title)
-    fig.tight_layout()
-    atomic_write_figure(fig, path, dpi=80)
-
-
-# -- checkpoints -----------------------------------------------------------------------------------
-def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
-    atomic_write_bytes(path, lambda f: torch.save(state, f))
-
-
-def load_checkpoint(path: Path) -> dict[str, Any]:
-    if not path.exists():
-        raise UsageError(f"no checkpoint to resume from: {path} does not exist")
-    return torch.load(path, map_location="cpu", weights_only=False)
-
-
-def config_mismatch(
-    saved: dict[str, Any], now: dict[str, Any], defaults: dict[str, Any] | None = None
-) -> list[str]:
-    """Names (dotted for nested settings) of the settings that differ, ignoring :data:`RESUMABLE_CHANGES`.
-
-    A setting the checkpoint lacks (added after the run was made) matches when it is at its default
-    in ``defaults`` (the behaviour the run had before the setting existed)."""
-    out = []
-    for k in sorted(set(saved) | set(now)):
-        if k in RESUMABLE_CHANGES:
-            continue
-        a, b = saved.get(k), now.get(k)
-        d = (defaults or {}).get(k)
-        if k not in saved and defaults is not None and k in defaults and b == d:
-            continue
-        if isinstance(a, dict) and isinstance(b, dict):
-            out += [f"{k}.{n}" for n in config_mismatch(a, b, d if isinstance(d, dict) else None)]
-        elif a != b:
-            out.append(f"{k} (checkpoint {a!r}, now {b!r})")
-    return out
-
-
-def load_run(run: Path):
-    """``(train config, Q-network with the run's latest weights, the checkpoint's raw config dict, its
-    env steps)`` of a run folder."""
-    path = run / "checkpoint.pt" if run.is_dir() else run
-    if not path.exists():
-        raise FileNotFoundError(f"no checkpoint at {path}; pass a run folder written by mv-train")
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    if not isinstance(ckpt, dict) or "config" not in ckpt or "learner" not in ckpt:
-        raise ValueError(f"{path} is not an mv-train checkpoint (it lacks config and learner state)")
-    c = ckpt["config"]
-    cfg = TrainConfig(
-        cem=CEMConfig(**c.get("cem", {})),
-        act_cem_samples=c.get("act_cem_samples"),  # runs from before it act with their cem
-        task=c["task"],
-        encoder=c["encoder"],
-        views=tuple(c["views"]),
-        resolution=c["resolution"],
-        embed_dim=c["embed_dim"],
-        channels=c["channels"],
-        layer_norm=c.get("layer_norm", False),  # runs from before LayerNorm existed have none
-        head_merge=c.get("head_merge", "add"),
-        action_features=c.get("action_features", "raw"),  # runs from before canonical features
-        tower=c.get("tower", "strided"),  # runs from before the tower choice
-        state_readout=c.get("state_readout", False),  # runs from before the state read-out
-        readout_head=c.get("readout_head", "linear"),  # runs from before the read-out choice
-    )
-    weights = ckpt["learner"]["q"]
-    state_dim = int(weights["encoder.mlp.0.weight"].shape[1]) if "encoder.mlp.0.weight" in weights else None
-    qnet = cfg.build_qnetwork(state_dim)
-    try:
-        qnet.load_state_dict(ckpt["learner"]["q"])
-    except RuntimeError as e:
-        raise ValueError(
-            f"checkpoint weights do not match encoder {cfg.encoder}: {str(e).splitlines()[0]}"
-        ) from None
-    return cfg, qnet, c, int(ckpt.get("env_steps", 0))
-
-
 # -- training --------------------------------------------------------------------------------------
 class Trainer:
     """The training loop of one run folder: collect, update, evaluate, checkpoint."""
@@ -615,27 +416,29 @@ class Trainer:
             except RayUnavailable as e:
                 raise UsageError(str(e)) from None
         if cfg.resume is not None:
-            self.run_dir = Path(cfg.resume)
-            ckpt = load_checkpoint(self.run_dir / "checkpoint.pt")
+            self.folder = RunFolder(cfg.resume)
+            try:
+                ckpt = self.folder.load_checkpoint()
+            except ValueError as e:
+                raise UsageError(f"resume: {e}") from None
             defaults = TrainConfig(task=cfg.task, encoder=cfg.encoder).to_dict()
-            diff = config_mismatch(ckpt["config"], cfg.to_dict(), defaults)
-            if diff:
-                raise UsageError(f"config does not match the checkpoint in {self.run_dir}: {'; '.join(diff)}")
+            self.folder.check_resumable(cfg.to_dict(), ckpt["config"], defaults)
         else:
             name = cfg.run_name or f"{cfg.task}__{cfg.encoder}__{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
-            self.run_dir = Path(cfg.output_dir) / name
-            if (self.run_dir / "checkpoint.pt").exists():
+            self.folder = RunFolder(Path(cfg.output_dir) / name)
+            if self.folder.has_checkpoint():
                 raise UsageError(
-                    f"{self.run_dir} already holds a run; resume it with --resume {self.run_dir}"
+                    f"{self.folder.root} already holds a run; resume it with --resume {self.folder.root}"
                 )
             ckpt = None
+        self.run_dir = self.folder.root
         set_deterministic(cfg.seed, cfg.deterministic)
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
         self.envs = make_envs(cfg, cfg.num_envs)
         self.view_idx = list(range(len(cfg.views)))  # the envs render only cfg.views, in that order
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(self.run_dir / "config.json", json.dumps(cfg.to_dict(), indent=2))
+        self.folder.create()
+        self.folder.write_config(cfg)
         state_dim = self.state_dim()
         self._source: torch.nn.Module | None = None  # the Q-network of pretrained_from, loaded once
         self.qnet = cfg.build_qnetwork(self.readout_dim() if cfg.state_readout else state_dim)
@@ -649,7 +452,7 @@ class Trainer:
             "resolution": cfg.resolution,
             "obs_mode": cfg.obs_mode,
         }
-        self.episodes = EpisodeDir(self.run_dir / "episodes", meta)
+        self.episodes = EpisodeDir(self.folder.episodes_path, meta)
         self.replay = EpisodeReplay(
             cfg.replay_episodes,
             (state_dim,) if state_dim else (len(cfg.views), cfg.resolution, cfg.resolution),
@@ -668,9 +471,7 @@ class Trainer:
                 f"offline_updates needs at least learning_starts={cfg.learning_starts} demonstration transitions, "
                 f"the replay holds {len(self.replay)}; pass --demo-dir"
             )
-        self.log = MetricsLog(
-            self.run_dir / "metrics.csv", self.run_dir / "tensorboard" if cfg.tensorboard else None
-        )
+        self.log = self.folder.metrics(cfg.tensorboard)
         self.env_steps = 0
         self.episodes_written = 0
         self.wall_before = 0.0
@@ -803,19 +604,13 @@ class Trainer:
             from mv_maniskill.synthetic import record_demos
 
             demos = record_demos(
-                self.run_dir / "demos", cfg.synthetic_demos, cfg.seed, cfg.resolution, cfg.obs_mode
+                self.folder.demos_path, cfg.synthetic_demos, cfg.seed, cfg.resolution, cfg.obs_mode
             )
             self.replay.add_demos(demos, cfg.views)
 
     def discard_after(self, episodes_written: int, env_steps: int, updates: int | None = None) -> None:
         """Remove what a killed run wrote after its last checkpoint (or with no checkpoint at all)."""
-        for folder in (self.run_dir, self.episodes.root, self.run_dir / "demos"):
-            for tmp in folder.glob(".*.tmp"):
-                tmp.unlink()  # left by a writer killed mid-write; the renamed files are whole
-        for i in self.episodes.indices():
-            if i >= episodes_written:
-                self.episodes.path(i).unlink()
-        self.log.truncate_after(env_steps, updates)
+        self.folder.discard_after(self.episodes, self.log, episodes_written, env_steps, updates)
 
     def restore(self, ckpt: dict[str, Any]) -> None:
         self.env_steps = int(ckpt["env_steps"])
@@ -844,7 +639,7 @@ class Trainer:
             "collector": self.collector.state_dict(),
             "pretrained": self.pretrained,
         }
-        save_checkpoint(self.run_dir / "checkpoint.pt", state)
+        self.folder.save_checkpoint(state)
 
     def collect_seed(self) -> int:
         """Reset seed of the collection envs, new after every episode written (start, resume, and the
@@ -945,7 +740,7 @@ class Trainer:
                 row = {**metrics, **{k.replace("eval/", "offline/"): v for k, v in ev.items()}}
                 row["time/offline_s"] = time.time() - t0
                 self.log.log(self.env_steps, self.learner.updates, row)
-                plot_curve(self.log, self.run_dir / "learning_curve.png", self.run_dir.name)
+                self.folder.plot(self.log)
                 self.checkpoint()
         metrics["time/offline_s"] = time.time() - t0
         # what the demonstrations alone taught: the curve's first point, at env step 0
@@ -1005,7 +800,7 @@ class Trainer:
                 row["time/elapsed_s"] = elapsed
                 row["time/total_s"] = self.wall_before + elapsed
                 self.log.log(self.env_steps, self.learner.updates, row)
-                plot_curve(self.log, self.run_dir / "learning_curve.png", self.run_dir.name)
+                self.folder.plot(self.log)
                 bar.set_postfix(success=f"{last['eval/success']:.2f}", updates=self.learner.updates)
             if self.env_steps >= next_ckpt or self.env_steps >= cfg.total_env_steps:
                 next_ckpt += cfg.checkpoint_interval

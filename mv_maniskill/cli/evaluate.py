@@ -28,7 +28,7 @@ import torch
 import tyro
 from tqdm import tqdm
 
-from mv_maniskill.agents.trainer import load_run
+from mv_maniskill.agents.run import load_run
 from mv_maniskill.interface import EVAL_SEED
 
 

@@ -1,0 +1,338 @@
+"""The run folder: one object for what a training run keeps on disk.
+
+    run = RunFolder("runs/my_run")
+    run.write_config(cfg)          # config.json (TrainConfig.from_dict reads it back, field for field)
+    run.save_checkpoint(state)     # checkpoint.pt, atomically
+    run.check_resumable(cfg)       # one-line UsageError naming every setting that differs
+    log = run.metrics()            # metrics.csv (long format) and TensorBoard events
+    run.plot(log)                  # learning_curve.png
+    run.discard_after(...)         # what a killed run wrote after its last checkpoint
+    cfg, qnet, raw, env_steps = run.load()   # mv-eval and the scripts load a run this way
+
+Layout of a run folder: ``config.json``, ``checkpoint.pt``, ``metrics.csv``, ``tensorboard/``,
+``learning_curve.png``, ``episodes/`` (the collected episodes), ``demos/`` (recorded demonstrations
+of the synthetic task), and what the evaluation commands add (``eval_subsets.csv`` ...).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import types
+import typing
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from mv_maniskill.data import (
+    EpisodeDir,
+    atomic_write_bytes,
+    atomic_write_csv,
+    atomic_write_figure,
+    atomic_write_text,
+)
+
+
+class UsageError(ValueError):
+    """A user mistake reported as one line on stderr with exit code 2."""
+
+
+RESUMABLE_CHANGES = frozenset(
+    {
+        "resume",
+        "total_env_steps",
+        "output_dir",
+        "run_name",
+        "progress",
+        "torch_threads",
+        "offline_eval_interval",
+        "ray_address",
+    }
+)
+"""Config fields that may differ between a checkpoint and the run resuming it."""
+
+
+# -- config round trip -----------------------------------------------------------------------------
+def _from_json(tp: Any, value: Any) -> Any:
+    """``value`` (as ``json.loads`` gave it) as the annotated type ``tp``: nested dataclasses, paths,
+    tuples and optionals rebuilt; anything else as it is."""
+    if value is None:
+        return None
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _from_json(args[0], value) if len(args) == 1 else value
+    if dataclasses.is_dataclass(tp):
+        return dataclass_from_dict(tp, value)
+    if tp is Path:
+        return Path(value)
+    if origin is tuple:
+        return tuple(value)
+    return value
+
+
+def dataclass_from_dict(cls: type, d: dict[str, Any], legacy: dict[str, Any] | None = None):
+    """An instance of the dataclass ``cls`` from ``d`` (the inverse of ``json.loads(json.dumps(asdict(obj),
+    default=str))``). A field ``d`` lacks (added after it was written) takes its value in ``legacy``
+    (the behaviour a run had before the field existed), else the default; keys of fields that no
+    longer exist are ignored."""
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls) if f.init}
+    kwargs = {k: _from_json(hints[k], v) for k, v in d.items() if k in names}
+    kwargs.update({k: v for k, v in (legacy or {}).items() if k in names and k not in d})
+    return cls(**kwargs)
+
+
+# -- logging ---------------------------------------------------------------------------------------
+class MetricsLog:
+    """Append-only long-format CSV: ``env_step,update,key,value``; with ``tensorboard_dir``, the same
+    scalars as TensorBoard event files too (step = updates, the one counter that always grows; env
+    steps are the scalar ``progress/env_steps``)."""
+
+    HEADER = ["env_step", "update", "key", "value"]
+
+    def __init__(self, path: Path, tensorboard_dir: Path | None = None):
+        self.path = path
+        if not path.exists():
+            atomic_write_text(path, ",".join(self.HEADER) + "\n")
+        self.tensorboard_dir = tensorboard_dir
+        self.writer = None
+        self.purge_step: int | None = None
+
+    def truncate_after(self, env_step: int, update: int | None = None) -> None:
+        """Drop rows logged after ``env_step`` (or after ``update`` updates): they belong to a run
+        killed after its last checkpoint. TensorBoard's events past ``update`` are purged as well."""
+        rows = [
+            r
+            for r in self.rows()
+            if int(r["env_step"]) <= env_step and (update is None or int(r["update"]) <= update)
+        ]
+        atomic_write_csv(self.path, rows, self.HEADER)
+        self.close()  # the next write reopens the event files, purging what lies past ``update``
+        self.purge_step = None if update is None else update + 1
+
+    def _tensorboard(self):
+        """The event-file writer, opened on first use (None without ``tensorboard_dir``)."""
+        if self.writer is None and self.tensorboard_dir is not None:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:  # tensorboard is a dependency; a broken install only loses the events
+                warnings.warn("tensorboard is not installed; metrics go to metrics.csv only", stacklevel=3)
+                self.tensorboard_dir = None
+                return None
+            self.writer = SummaryWriter(str(self.tensorboard_dir), purge_step=self.purge_step)
+            self.purge_step = None
+        return self.writer
+
+    def log(self, env_step: int, update: int, metrics: dict[str, float]) -> None:
+        with open(self.path, "a", newline="") as f:
+            w = csv.writer(f, lineterminator="\n")
+            for k, v in metrics.items():
+                w.writerow([env_step, update, k, f"{v:.6g}"])
+        writer = self._tensorboard()
+        if writer is not None:
+            writer.add_scalar("progress/env_steps", env_step, update)
+            for k, v in metrics.items():
+                writer.add_scalar(k, v, update)
+            writer.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+    def rows(self) -> list[dict[str, str]]:
+        with open(self.path, newline="") as f:
+            return [r for r in csv.DictReader(f) if r.get("value") not in (None, "")]
+
+
+def plot_curve(log: MetricsLog, path: Path, title: str) -> None:
+    """Draw the learning curve to ``path`` (PNG): success against env steps and against wall time,
+    Q-values against the Monte-Carlo returns of the same replay samples (over-estimation shows as a
+    gap), and the greedy episodes' length and share ended by the terminate command."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series: dict[str, list[tuple[float, float]]] = {}
+    wall: dict[float, float] = {}
+    for r in log.rows():
+        x = float(r["update"] if r["key"].startswith(("losses/", "q/", "offline/")) else r["env_step"])
+        series.setdefault(r["key"], []).append((x, float(r["value"])))
+        if r["key"] == "time/total_s":
+            wall[float(r["env_step"])] = float(r["value"]) / 60
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    (a1, a2), (a3, a4) = axes
+    for key in ("eval/success", "collect/success"):
+        if key in series:
+            xs, ys = zip(*series[key])
+            style = dict(marker="o") if key.startswith("eval") else {}
+            a1.plot(xs, ys, label=key, **style)
+            pts = [(wall[x], y) for x, y in series[key] if x in wall]
+            if pts:
+                a2.plot(*zip(*pts), label=key, **style)
+    a1.set_xlabel("env steps")
+    a2.set_xlabel("wall time (min, all sessions of the run)")
+    for a in (a1, a2):
+        a.set_ylabel("success rate")
+        a.set_ylim(-0.02, 1.02)
+        if a.get_legend_handles_labels()[0]:  # nothing to label before the first evaluation
+            a.legend(fontsize=8)
+    for key in ("q/mean", "q/target_mean", "q/mc_return_mean", "q/random_action_mean"):
+        if key in series:
+            xs, ys = zip(*series[key])
+            a3.plot(xs, ys, label=key, lw=0.9)
+    if "offline/success" in series:  # greedy success during the offline phase, against updates
+        xs, ys = zip(*series["offline/success"])
+        a3.plot(xs, ys, "k--", marker=".", label="greedy success (offline phase)")
+    a3.set_xlabel("updates")
+    a3.set_ylabel("Q / return on replay batches")
+    if a3.get_legend_handles_labels()[0]:
+        a3.legend(fontsize=8)
+    if "eval/length" in series:
+        xs, ys = zip(*series["eval/length"])
+        a4.plot(xs, ys, marker="o", label="eval/length")
+        a4.set_ylabel("greedy episode length (steps)")
+    if "eval/terminated" in series:
+        b = a4.twinx()
+        xs, ys = zip(*series["eval/terminated"])
+        b.plot(xs, ys, marker="s", color="tab:red", label="eval/terminated")
+        b.set_ylim(-0.02, 1.02)
+        b.set_ylabel("share ended by terminate", color="tab:red")
+    a4.set_xlabel("env steps")
+    fig.suptitle(title)
+    fig.tight_layout()
+    atomic_write_figure(fig, path, dpi=80)
+
+
+def config_mismatch(
+    saved: dict[str, Any], now: dict[str, Any], defaults: dict[str, Any] | None = None
+) -> list[str]:
+    """Names (dotted for nested settings) of the settings that differ, ignoring :data:`RESUMABLE_CHANGES`.
+
+    A setting the checkpoint lacks (added after the run was made) matches when it is at its default
+    in ``defaults`` (the behaviour the run had before the setting existed)."""
+    out = []
+    for k in sorted(set(saved) | set(now)):
+        if k in RESUMABLE_CHANGES:
+            continue
+        a, b = saved.get(k), now.get(k)
+        d = (defaults or {}).get(k)
+        if k not in saved and defaults is not None and k in defaults and b == d:
+            continue
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += [f"{k}.{n}" for n in config_mismatch(a, b, d if isinstance(d, dict) else None)]
+        elif a != b:
+            out.append(f"{k} (checkpoint {a!r}, now {b!r})")
+    return out
+
+
+# -- the folder ------------------------------------------------------------------------------------
+class RunFolder:
+    """Paths and files of one training run (see the module docstring)."""
+
+    def __init__(self, root: str | Path, checkpoint: str = "checkpoint.pt"):
+        self.root = Path(root)
+        self.checkpoint_name = checkpoint
+
+    config_path = property(lambda self: self.root / "config.json")
+    checkpoint_path = property(lambda self: self.root / self.checkpoint_name)
+    metrics_path = property(lambda self: self.root / "metrics.csv")
+    curve_path = property(lambda self: self.root / "learning_curve.png")
+    episodes_path = property(lambda self: self.root / "episodes")
+    demos_path = property(lambda self: self.root / "demos")
+    tensorboard_path = property(lambda self: self.root / "tensorboard")
+
+    @property
+    def name(self) -> str:
+        return self.root.name
+
+    def has_checkpoint(self) -> bool:
+        return self.checkpoint_path.exists()
+
+    def create(self) -> None:
+        self.root.mkdir(parents=True, exist_ok=True)
+
+    def write_config(self, cfg) -> None:
+        """``config.json``: every setting of ``cfg`` (a dataclass), readable by :func:`dataclass_from_dict`."""
+        atomic_write_text(self.config_path, json.dumps(config_dict(cfg), indent=2))
+
+    def save_checkpoint(self, state: dict[str, Any]) -> None:
+        atomic_write_bytes(self.checkpoint_path, lambda f: torch.save(state, f))
+
+    def load_checkpoint(self) -> dict[str, Any]:
+        """The checkpoint's state; ``UsageError`` if there is none, ``ValueError`` if it is not mv-train's."""
+        path = self.checkpoint_path
+        if not path.exists():
+            raise UsageError(f"no checkpoint at {path}; pass a run folder written by mv-train")
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        if not isinstance(ckpt, dict) or "config" not in ckpt or "learner" not in ckpt:
+            raise ValueError(f"{path} is not an mv-train checkpoint (it lacks config and learner state)")
+        return ckpt
+
+    def check_resumable(self, now: dict[str, Any], saved: dict[str, Any], defaults: dict[str, Any]) -> None:
+        """``UsageError`` naming every setting of ``now`` that differs from the checkpoint's ``saved``
+        (:func:`config_mismatch`; ``defaults`` for settings the checkpoint predates)."""
+        diff = config_mismatch(saved, now, defaults)
+        if diff:
+            raise UsageError(f"config does not match the checkpoint in {self.root}: {'; '.join(diff)}")
+
+    def metrics(self, tensorboard: bool = True) -> MetricsLog:
+        return MetricsLog(self.metrics_path, self.tensorboard_path if tensorboard else None)
+
+    def plot(self, log: MetricsLog) -> None:
+        plot_curve(log, self.curve_path, self.name)
+
+    def discard_after(
+        self,
+        episodes: EpisodeDir,
+        log: MetricsLog,
+        episodes_written: int,
+        env_steps: int,
+        updates: int | None = None,
+    ) -> None:
+        """Remove what a killed run wrote after its last checkpoint (or with no checkpoint at all):
+        temporary files, episodes past ``episodes_written``, metrics past ``env_steps`` / ``updates``."""
+        for folder in (self.root, episodes.root, self.demos_path):
+            for tmp in folder.glob(".*.tmp"):
+                tmp.unlink()  # left by a writer killed mid-write; the renamed files are whole
+        for i in episodes.indices():
+            if i >= episodes_written:
+                episodes.path(i).unlink()
+        log.truncate_after(env_steps, updates)
+
+    def load(self):
+        """``(train config, Q-network with the run's latest weights, the checkpoint's raw config dict,
+        its env steps)``: how ``mv-eval`` and the scripts read a run."""
+        from mv_maniskill.agents.trainer import TrainConfig
+
+        ckpt = self.load_checkpoint()
+        c = ckpt["config"]
+        cfg = TrainConfig.from_dict(c)
+        weights = ckpt["learner"]["q"]
+        state_dim = (
+            int(weights["encoder.mlp.0.weight"].shape[1]) if "encoder.mlp.0.weight" in weights else None
+        )
+        qnet = cfg.build_qnetwork(state_dim)
+        try:
+            qnet.load_state_dict(weights)
+        except RuntimeError as e:
+            raise ValueError(
+                f"checkpoint weights do not match encoder {cfg.encoder}: {str(e).splitlines()[0]}"
+            ) from None
+        return cfg, qnet, c, int(ckpt.get("env_steps", 0))
+
+
+def config_dict(cfg) -> dict[str, Any]:
+    """A dataclass config as JSON-able dict (paths as strings, tuples as lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+
+
+def load_run(path: str | Path):
+    """:meth:`RunFolder.load` of a run folder, or of the folder of a ``checkpoint.pt`` path."""
+    path = Path(path)
+    return (RunFolder(path.parent, path.name) if path.is_file() else RunFolder(path)).load()
