@@ -1,0 +1,98 @@
+#!/usr/bin/env bash
+# A task from images as one timed job (Stacking I by default): the recipe of
+# results/stack_large__mv_dropout__all50_deep_viewmlp_*, from demonstrations to an ensemble of Q-learning
+# seeds, with the wall time of every stage in $OUT/stages.csv.
+#   1. record DEMOS demonstrations (images, and the same episodes as state labels for pretraining);
+#   2. pretrain the mv_dropout towers and their state read-out on them (PRETRAIN steps), then Q-learn
+#      seed 0 on the frozen read-out (offline, cached estimates);
+#   3. Q-learn seeds 1 .. QSEEDS-1 on the same frozen read-out, two at a time;
+#   4. evaluate the seeds as one ensemble (mv-eval --ensemble) on EVAL_EPISODES greedy episodes from
+#      EVAL_SEED with all three views (SUBSETS=all: every camera subset).
+# Stages 1-3 are the training job (the "training" row of stages.csv sums them); a killed job rerun with
+# the same settings skips the stages it finished and resumes a Q-learning run from its checkpoint
+# (pretraining restarts: it is not resumable mid-way). PRETRAINED_FROM=RUN skips stage 2's pretraining:
+# every seed, 0 included, Q-learns on that run's frozen read-out (another Q-phase on one estimator).
+# Usage: bash scripts/recipe.sh            (TASK=MVStackLarge-v1 DEMOS=300 PRETRAIN=16000 QSEEDS=5 by default)
+#        TASK=MVInsertion-v1 OUT=runs/recipe_ins_300 bash scripts/recipe.sh
+#        DEMOS=2000 OUT=runs/recipe_sl_2000 bash scripts/recipe.sh
+#        OFFLINE=2500 PRETRAINED_FROM=runs/recipe_sl_300/q0 OUT=runs/recipe_sl_300_u2500 bash scripts/recipe.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+B=.venv/bin
+DEMOS="${DEMOS:-300}"
+PRETRAIN="${PRETRAIN:-16000}"
+QSEEDS="${QSEEDS:-5}"
+OFFLINE="${OFFLINE:-5000}"
+TRAIN_EVAL="${TRAIN_EVAL:-20}"  # greedy episodes of each Q-learning run's own evaluations
+EVAL_SEED="${EVAL_SEED:-11000000}"
+EVAL_EPISODES="${EVAL_EPISODES:-100}"
+SUBSETS="${SUBSETS:-shoulder+left+right}"
+PRETRAINED_FROM="${PRETRAINED_FROM:-}"
+TASK="${TASK:-MVStackLarge-v1}"
+OUT="${OUT:-runs/recipe_${TASK}_${DEMOS}}"
+mkdir -p "$OUT"
+[ -f "$OUT/stages.csv" ] || echo "stage,seconds" > "$OUT/stages.csv"
+
+stage() {  # stage NAME COMMAND...: run COMMAND once, record its wall time
+  local name=$1 t0
+  shift
+  if [ -f "$OUT/.done_$name" ]; then echo "[recipe] $name: done before, skipped"; return; fi
+  echo "[recipe] $name: $(date -u +%H:%M:%S)"
+  t0=$(date +%s)
+  "$@"
+  echo "$name,$(($(date +%s) - t0))" >> "$OUT/stages.csv"
+  touch "$OUT/.done_$name"
+}
+
+qlearn() {  # qlearn SEED EXTRA...: one Q-learning run, resumed from its checkpoint if it has one
+  local seed=$1 run="$OUT/q$1"
+  shift
+  local args=(--task "$TASK" --encoder mv_dropout --dropout-all-views 0.5 --readout-head view_mlp
+    --tower deep_spatial_softmax --demo-dir "$OUT/demos_rgb" --state-readout --freeze-encoder
+    --offline-updates "$OFFLINE" --total-env-steps 2 --num-envs 2 --eval-episodes "$TRAIN_EVAL"
+    --offline-eval-interval 2500 --learner.n-step 3 --embed-dim 256 --learner.lr 1e-4 --head-merge concat
+    --layer-norm --action-features canonical --demo-fraction 0.5 --learner.mc-bound --learner.cql-weight 1.0
+    --cem.num-samples 32 --cem.num-elites 4 --cem.iterations 3 --learner.precision bfloat16
+    --replay-episodes 1000 --checkpoint-interval 1000 --cache-estimates --no-progress --seed "$seed"
+    --output-dir "$OUT" --run-name "q$seed" "$@")
+  if [ -f "$run/checkpoint.pt" ]; then args+=(--resume "$run"); fi
+  $B/mv-train "${args[@]}" > "$OUT/q$seed.log" 2>&1
+}
+
+collect() {
+  $B/mv-collect --task "$TASK" --out "$OUT/demos_rgb" --episodes "$DEMOS" --no-depth --no-progress
+  $B/mv-collect --task "$TASK" --out "$OUT/demos_state" --episodes "$DEMOS" --state --no-progress
+}
+
+pretrain_q0() {
+  if [ -n "$PRETRAINED_FROM" ]; then qlearn 0 --pretrained-from "$PRETRAINED_FROM"; return; fi
+  rm -rf "$OUT/q0"  # pretraining is not resumable mid-way
+  qlearn 0 --pretrain-state-dir "$OUT/demos_state" --pretrain-updates "$PRETRAIN" --pretrain-keypoints 1.0
+}
+
+more_seeds() {
+  local s pids=() source="${PRETRAINED_FROM:-$OUT/q0}"
+  for ((s = 1; s < QSEEDS; s++)); do
+    qlearn "$s" --pretrained-from "$source" &
+    pids+=($!)
+    if [ ${#pids[@]} -eq 2 ]; then wait "${pids[@]}"; pids=(); fi
+  done
+  if [ ${#pids[@]} -gt 0 ]; then wait "${pids[@]}"; fi
+}
+
+evaluate() {
+  local members=() s sub=()
+  for ((s = 1; s < QSEEDS; s++)); do members+=("$OUT/q$s"); done
+  if [ "$SUBSETS" != all ]; then sub=(--subsets "$SUBSETS"); fi
+  $B/mv-eval --run "$OUT/q0" --ensemble "${members[@]}" --episodes "$EVAL_EPISODES" --seed "$EVAL_SEED" \
+    "${sub[@]}" --out "$OUT/eval_ensemble" --no-progress
+}
+
+stage collect collect
+stage pretrain_q0 pretrain_q0
+stage more_seeds more_seeds
+if ! grep -q '^training,' "$OUT/stages.csv"; then
+  awk -F, '$1 ~ /^(collect|pretrain_q0|more_seeds)$/ {s += $2} END {print "training," s}' "$OUT/stages.csv" >> "$OUT/stages.csv"
+fi
+stage "evaluate_${EVAL_SEED}_${SUBSETS}" evaluate
+cat "$OUT/stages.csv"
