@@ -5,9 +5,9 @@
 #   3. train QT-Opt with the mv_dropout encoder for a few hundred steps (offline phase, then online);
 #   4. evaluate it on every subset of the three cameras (the paper's Table I layout);
 #   5. evaluate the shipped agents that learned Stacking I on a few episodes, so there is a working
-#      agent to see within minutes: the image agent (three mv_dropout Q-learning seeds on one pretrained
-#      state read-out of the three cameras, acting as one ensemble: 64 % with all views over 100
-#      held-out episodes, 35-71 % on pairs; results/stack_large__mv_dropout__all50_deep_viewmlp_ensemble3)
+#      agent to see within minutes: the image agent (scripts/recipe.sh from 300 demonstrations: five
+#      mv_dropout Q-learning seeds on one pretrained state read-out of the three cameras, acting as one
+#      ensemble: 65.7 % with all views over 300 never-used episodes; results/stack_large__mv_dropout__recipe300_ensemble5)
 #      on every camera subset, and the privileged-state diagnosis
 #      (results/stack_large__state_mlp__offline_cql1, which reads object positions, not images; 87.0 % over 200).
 # A second run reuses what the first wrote (collection and training resume).
@@ -31,9 +31,9 @@ TRAIN=(--task "$TASK" --encoder mv_dropout --demo-dir "outputs/demos_$TASK" --nu
 if [ -f "$RUN/checkpoint.pt" ]; then TRAIN+=(--resume "$RUN"); fi
 $B/mv-train "${TRAIN[@]}"
 $B/mv-eval --run "$RUN" --episodes "$EVAL_EPISODES"
-SHIPPED_IMAGE=results/stack_large__mv_dropout__all50_deep_viewmlp  # _q0, _q1, _q2: one ensemble
-echo "[main] the shipped Stacking I image agent ($SHIPPED_IMAGE), on every subset of its cameras:"
-$B/mv-eval --run "${SHIPPED_IMAGE}_q0" --ensemble "${SHIPPED_IMAGE}_q1" "${SHIPPED_IMAGE}_q2" \
+SHIPPED_IMAGE=results/stack_large__mv_dropout__recipe300  # _q0 .. _q4: one ensemble
+echo "[main] the shipped Stacking I image agent (${SHIPPED_IMAGE}_q0..q4, one ensemble), on every subset of its cameras:"
+$B/mv-eval --run "${SHIPPED_IMAGE}_q0" --ensemble "${SHIPPED_IMAGE}"_q{1,2,3,4} \
   --episodes "$EVAL_EPISODES" --seed 4000000 --out outputs/shipped_image_agent
 SHIPPED=results/stack_large__state_mlp__offline_cql1
 echo "[main] the shipped Stacking I agent ($SHIPPED; privileged state, a diagnosis, not the image agent):"
