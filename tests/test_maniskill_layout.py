@@ -90,3 +90,33 @@ def test_paper_observation_is_the_images_and_the_gripper_bit(task):
     s, _ = state.reset(seed=8)
     assert s.ndim == 1 and s.dtype == np.float32 and state.observation_space.contains(s)
     state.close()
+
+
+MODES_AND_SUBSETS = [
+    ("rgb", itf.CAMERAS),
+    ("rgb+depth", itf.CAMERAS),
+    ("rgb+depth", ("left",)),
+    ("rgb+depth", ("right", "shoulder")),  # another order than the rig's
+]
+
+
+@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize(
+    ("obs_mode", "cameras"), MODES_AND_SUBSETS, ids=lambda x: "+".join(x) if isinstance(x, tuple) else x
+)
+def test_every_task_mode_and_camera_subset(task, obs_mode, cameras):
+    env = make_env(task, obs_mode=obs_mode, cameras=cameras, resolution=RES)
+    a, _ = env.reset(seed=3)
+    b, _ = env.reset(seed=3)
+    v = len(cameras)
+    assert set(a) == ({"rgb", "gripper", "depth"} if obs_mode == "rgb+depth" else {"rgb", "gripper"})
+    assert a["rgb"].shape == (v, RES, RES, 3) and a["rgb"].dtype == np.uint8
+    assert a["gripper"].shape == (1,) and a["gripper"].dtype == np.float32
+    if obs_mode == "rgb+depth":
+        assert a["depth"].shape == (v, RES, RES, 1) and a["depth"].dtype == np.uint16
+    assert env.observation_space.contains(a)
+    for k in a:  # a seeded reset is the same scene, seen the same way
+        np.testing.assert_array_equal(a[k], b[k])
+    c, *_ = env.step(np.zeros(6, np.float32))
+    assert env.observation_space.contains(c)
+    env.close()
