@@ -431,7 +431,6 @@ class Trainer:
                     f"{self.folder.root} already holds a run; resume it with --resume {self.folder.root}"
                 )
             ckpt = None
-        self.run_dir = self.folder.root
         set_deterministic(cfg.seed, cfg.deterministic)
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
@@ -516,6 +515,11 @@ class Trainer:
                 raise UsageError(f"resume: {e}") from None
         self.base_steps = self.env_steps
         self.recent_success: list[float] = []
+
+    @property
+    def run_dir(self) -> Path:
+        """The run folder's path (``self.folder.root``)."""
+        return self.folder.root
 
     def state_dim(self) -> int | None:
         """Size of the flat state observation for ``state_mlp``; None for image encoders."""
