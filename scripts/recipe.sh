@@ -12,7 +12,12 @@
 # the same settings skips the stages it finished and resumes a Q-learning run from its checkpoint
 # (pretraining restarts: it is not resumable mid-way). PRETRAINED_FROM=RUN skips stage 2's pretraining:
 # every seed, 0 included, Q-learns on that run's frozen read-out (another Q-phase on one estimator).
+# ENCODER picks the image encoder (mv_dropout by default; the single-view encoders get twice the
+# pretraining and Q-learning updates, as in the paper, unless PRETRAIN/OFFLINE are given), DEMOS_FROM=DIR
+# takes DIR's demonstrations instead of recording new ones (the same episodes for every encoder; their
+# recording time is counted as this job's collect stage).
 # Usage: bash scripts/recipe.sh            (TASK=MVStackLarge-v1 DEMOS=300 PRETRAIN=16000 QSEEDS=5 by default)
+#        ENCODER=mv_towers DEMOS_FROM=runs/recipe_sl_300 OUT=runs/recipe_sl_300_mv_towers bash scripts/recipe.sh
 #        TASK=MVInsertion-v1 OUT=runs/recipe_ins_300 bash scripts/recipe.sh
 #        DEMOS=2000 OUT=runs/recipe_sl_2000 bash scripts/recipe.sh
 #        OFFLINE=2500 PRETRAINED_FROM=runs/recipe_sl_300/q0 OUT=runs/recipe_sl_300_u2500 bash scripts/recipe.sh
@@ -20,16 +25,27 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 B=.venv/bin
 DEMOS="${DEMOS:-300}"
-PRETRAIN="${PRETRAIN:-16000}"
+ENCODER="${ENCODER:-mv_dropout}"
+case "$ENCODER" in
+  sv_*) UPDATES=2 ;;  # the paper gives its single-view models twice the updates
+  *) UPDATES=1 ;;
+esac
+PRETRAIN="${PRETRAIN:-$((16000 * UPDATES))}"
 QSEEDS="${QSEEDS:-5}"
-OFFLINE="${OFFLINE:-5000}"
+OFFLINE="${OFFLINE:-$((5000 * UPDATES))}"
+ENCODER_ARGS=()
+if [ "$ENCODER" = mv_dropout ]; then ENCODER_ARGS=(--dropout-all-views 0.5); fi
 TRAIN_EVAL="${TRAIN_EVAL:-20}"  # greedy episodes of each Q-learning run's own evaluations
 EVAL_SEED="${EVAL_SEED:-11000000}"
 EVAL_EPISODES="${EVAL_EPISODES:-100}"
-SUBSETS="${SUBSETS:-shoulder+left+right}"
+DEFAULT_SUBSETS=shoulder+left+right
+case "$ENCODER" in sv_*) DEFAULT_SUBSETS=shoulder ;; esac
+SUBSETS="${SUBSETS:-$DEFAULT_SUBSETS}"
 PRETRAINED_FROM="${PRETRAINED_FROM:-}"
 TASK="${TASK:-MVStackLarge-v1}"
 OUT="${OUT:-runs/recipe_${TASK}_${DEMOS}}"
+DEMOS_FROM="${DEMOS_FROM:-}"
+DEMO_SOURCE="${DEMOS_FROM:-$OUT}"
 mkdir -p "$OUT"
 [ -f "$OUT/stages.csv" ] || echo "stage,seconds" > "$OUT/stages.csv"
 
@@ -47,8 +63,8 @@ stage() {  # stage NAME COMMAND...: run COMMAND once, record its wall time
 qlearn() {  # qlearn SEED EXTRA...: one Q-learning run, resumed from its checkpoint if it has one
   local seed=$1 run="$OUT/q$1"
   shift
-  local args=(--task "$TASK" --encoder mv_dropout --dropout-all-views 0.5 --readout-head view_mlp
-    --tower deep_spatial_softmax --demo-dir "$OUT/demos_rgb" --state-readout --freeze-encoder
+  local args=(--task "$TASK" --encoder "$ENCODER" "${ENCODER_ARGS[@]}" --readout-head view_mlp
+    --tower deep_spatial_softmax --demo-dir "$DEMO_SOURCE/demos_rgb" --state-readout --freeze-encoder
     --offline-updates "$OFFLINE" --total-env-steps 2 --num-envs 2 --eval-episodes "$TRAIN_EVAL"
     --offline-eval-interval 2500 --learner.n-step 3 --embed-dim 256 --learner.lr 1e-4 --head-merge concat
     --layer-norm --action-features canonical --demo-fraction 0.5 --learner.mc-bound --learner.cql-weight 1.0
@@ -60,6 +76,11 @@ qlearn() {  # qlearn SEED EXTRA...: one Q-learning run, resumed from its checkpo
 }
 
 collect() {
+  if [ -n "$DEMOS_FROM" ]; then
+    echo "[recipe] demonstrations: $DEMOS_FROM (recorded in its collect stage)"
+    awk -F, '$1 == "collect" {print $2}' "$DEMOS_FROM/stages.csv" > "$OUT/.collect_seconds"
+    return
+  fi
   $B/mv-collect --task "$TASK" --out "$OUT/demos_rgb" --episodes "$DEMOS" --no-depth --no-progress
   $B/mv-collect --task "$TASK" --out "$OUT/demos_state" --episodes "$DEMOS" --state --no-progress
 }
@@ -67,7 +88,7 @@ collect() {
 pretrain_q0() {
   if [ -n "$PRETRAINED_FROM" ]; then qlearn 0 --pretrained-from "$PRETRAINED_FROM"; return; fi
   rm -rf "$OUT/q0"  # pretraining is not resumable mid-way
-  qlearn 0 --pretrain-state-dir "$OUT/demos_state" --pretrain-updates "$PRETRAIN" --pretrain-keypoints 1.0
+  qlearn 0 --pretrain-state-dir "$DEMO_SOURCE/demos_state" --pretrain-updates "$PRETRAIN" --pretrain-keypoints 1.0
 }
 
 more_seeds() {
@@ -89,6 +110,10 @@ evaluate() {
 }
 
 stage collect collect
+if [ -f "$OUT/.collect_seconds" ]; then  # reused demonstrations: count the time they took to record
+  sed -i "s/^collect,.*/collect,$(cat "$OUT/.collect_seconds")/" "$OUT/stages.csv"
+  rm "$OUT/.collect_seconds"
+fi
 stage pretrain_q0 pretrain_q0
 stage more_seeds more_seeds
 if ! grep -q '^training,' "$OUT/stages.csv"; then
