@@ -33,8 +33,11 @@ esac
 PRETRAIN="${PRETRAIN:-$((16000 * UPDATES))}"
 QSEEDS="${QSEEDS:-5}"
 OFFLINE="${OFFLINE:-$((5000 * UPDATES))}"
-ENCODER_ARGS=()
-if [ "$ENCODER" = mv_dropout ]; then ENCODER_ARGS=(--dropout-all-views 0.5); fi
+ENCODER_ARGS=(--readout-head view_mlp)
+case "$ENCODER" in
+  mv_dropout) ENCODER_ARGS+=(--dropout-all-views 0.5) ;;
+  mv_qagg) ENCODER_ARGS=(--readout-head per_view) ;;  # one read-out and one Q-network per view
+esac
 TRAIN_EVAL="${TRAIN_EVAL:-20}"  # greedy episodes of each Q-learning run's own evaluations
 EVAL_SEED="${EVAL_SEED:-11000000}"
 EVAL_EPISODES="${EVAL_EPISODES:-100}"
@@ -63,7 +66,7 @@ stage() {  # stage NAME COMMAND...: run COMMAND once, record its wall time
 qlearn() {  # qlearn SEED EXTRA...: one Q-learning run, resumed from its checkpoint if it has one
   local seed=$1 run="$OUT/q$1"
   shift
-  local args=(--task "$TASK" --encoder "$ENCODER" "${ENCODER_ARGS[@]}" --readout-head view_mlp
+  local args=(--task "$TASK" --encoder "$ENCODER" "${ENCODER_ARGS[@]}"
     --tower deep_spatial_softmax --demo-dir "$DEMO_SOURCE/demos_rgb" --state-readout --freeze-encoder
     --offline-updates "$OFFLINE" --total-env-steps 2 --num-envs 2 --eval-episodes "$TRAIN_EVAL"
     --offline-eval-interval 2500 --learner.n-step 3 --embed-dim 256 --learner.lr 1e-4 --head-merge concat

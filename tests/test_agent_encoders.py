@@ -220,8 +220,45 @@ def test_view_mlp_readout_ignores_masked_views_and_matches_the_linear_one_in_sha
         assert not torch.allclose(enc.estimate(other), enc.estimate(obs["rgb"]))  # an unmasked one is
     linear = build_qnetwork(encoder, 3, RES, embed_dim=16, channels=8, state_dim=16, state_readout=True)
     assert linear.encoder.readout.out_features == enc.readout.out_features == 16
-    with pytest.raises(ValueError, match="valid heads are linear, view_mlp"):
+    with pytest.raises(ValueError, match="valid heads are linear, view_mlp, per_view"):
         build_qnetwork(encoder, 3, RES, embed_dim=16, state_dim=16, state_readout=True, readout_head="x")
+
+
+def test_qagg_readout_estimates_the_state_from_each_view_alone_and_averages_the_kept_views_q():
+    torch.manual_seed(0)
+    qnet = build_qnetwork(
+        "mv_qagg", 3, RES, embed_dim=16, channels=8, state_dim=16, state_readout=True, readout_head="per_view"
+    ).eval()
+    enc = qnet.encoder
+    assert enc.num_heads == len(qnet.heads) == 3 and enc.estimate_size == 48
+    obs, act = obs_batch(6, 3, False), torch.rand(6, 4, 6)
+    other = obs["rgb"].clone()
+    other[:, 1] = 255 - other[:, 1]  # another image in the left view
+    with torch.no_grad():
+        est, est_other = enc.estimate(obs["rgb"]).reshape(6, 3, 16), enc.estimate(other).reshape(6, 3, 16)
+        # each view's estimate reads its own image only
+        torch.testing.assert_close(est_other[:, [0, 2]], est[:, [0, 2]])
+        assert not torch.allclose(est_other[:, 1], est[:, 1])
+        # the Q of a subset is the mean probability of the kept views' own Q-networks
+        state = qnet.encode(obs)
+        per_view = torch.stack(
+            [torch.sigmoid(h(state.embedding[:, k], state.gripper, act)) for k, h in enumerate(qnet.heads)], 1
+        )
+        for keep in ([True, True, True], [True, False, True], [False, True, False]):
+            m = torch.tensor(keep)
+            got = torch.sigmoid(qnet(obs, act, m))
+            torch.testing.assert_close(got, per_view[:, m].mean(1), rtol=0, atol=1e-5)
+        # the cached estimate embeds as the images do
+        cached = qnet.score(qnet.encode_estimate(enc.estimate(obs["rgb"]), obs["gripper"]), act)
+        torch.testing.assert_close(cached, qnet.score(state, act))
+    with pytest.raises(ValueError, match="takes only it; got QAggregateEncoder with 'view_mlp'"):
+        build_qnetwork(
+            "mv_qagg", 3, RES, embed_dim=16, state_dim=16, state_readout=True, readout_head="view_mlp"
+        )
+    with pytest.raises(ValueError, match="got MultiTowerEncoder with 'per_view'"):
+        build_qnetwork(
+            "mv_towers", 3, RES, embed_dim=16, state_dim=16, state_readout=True, readout_head="per_view"
+        )
 
 
 def test_an_ensemble_scores_the_mean_probability_of_its_members():

@@ -217,7 +217,9 @@ def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demo
     assert "state_readout reads a pretrained estimate" in capsys.readouterr().err
     full = args + ["--pretrain-updates", "10", "--pretrain-state-dir", str(paired_demos / "state")]
     assert train_main([*full, "--state-readout", "--encoder", "mv_qagg"]) == 2
-    assert "needs a fused encoder" in capsys.readouterr().err
+    assert "its state read-out is --readout-head per_view" in capsys.readouterr().err
+    assert train_main([*full, "--state-readout", "--readout-head", "per_view"]) == 2
+    assert "(got --encoder mv_towers --readout-head per_view)" in capsys.readouterr().err
     assert train_main([*full, "--state-readout", "--pretrain-keypoints", "1.0", "--freeze-encoder"]) == 0
     # a run on a subset of the recorded views gets the keypoint labels of its own views only
     one = [*full, "--state-readout", "--pretrain-keypoints", "1.0", "--encoder", "sv_shoulder"]
@@ -267,6 +269,25 @@ def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demo
     assert qnet_mlp.encoder.readout.net[0].weight.shape == (512, 3 * (16 + 1))
     assert train_main([*reuse, "--run-name", "bad", "--pretrained-from", str(tmp_path / "ro_mlp")]) == 2
     assert "readout_head ('view_mlp' there, 'linear' here)" in capsys.readouterr().err
+    # Q-aggregate: one read-out, one state MLP and one Q-head per view; pretrained, then Q-learned on
+    # the cached per-view estimates (16 numbers per view), evaluated on a single view
+    qagg = [
+        *full,
+        "--state-readout",
+        "--encoder",
+        "mv_qagg",
+        "--readout-head",
+        "per_view",
+        "--freeze-encoder",
+    ]
+    assert train_main([*qagg, "--cache-estimates", "--run-name", "ro_qagg"]) == 0
+    cfg_q, qnet_q, _, _ = load_run(tmp_path / "ro_qagg")
+    enc_q = qnet_q.encoder
+    assert len(enc_q.readout.nets) == len(enc_q.mlp) == len(qnet_q.heads) == 3 and enc_q.estimate_size == 48
+    rows = (tmp_path / "ro_qagg" / "metrics.csv").read_text().splitlines()
+    assert any(",time/cache_estimates_s," in r for r in rows)
+    assert eval_main(["--run", str(tmp_path / "ro_qagg"), "--episodes", "1", "--num-envs", "1",
+                      "--subsets", "left", "--out", str(tmp_path / "eval_qagg"), "--no-progress"]) == 0  # fmt: skip
     capsys.readouterr()
     out = tmp_path / "eval"
     assert eval_main(["--run", str(tmp_path / "ro"), "--episodes", "1", "--num-envs", "1",

@@ -343,8 +343,42 @@ class ViewMLPStateHead(StateHead):
         return self.net(x) + self.mean
 
 
-READOUT_HEADS = {"linear": StateHead, "view_mlp": ViewMLPStateHead}
-"""State read-outs by name (``mv-train --readout-head``)."""
+class PerViewStateHead(StateHead):
+    """One state estimate per view, each from that view's own embedding alone: V separate 2-layer
+    MLPs (E -> hidden -> hidden -> D), each view's output (B, V, D) regressing the whole state.
+
+    The read-out of ``mv_qagg`` (Q-aggregate), whose views never meet before their Q-values are
+    averaged: each view's Q-network reads the state through its own tower and its own read-out.
+    Takes ``(views (B, V, E), mask (B, V))`` like :class:`ViewMLPStateHead`; the mask is not used
+    (each estimate depends on its own view only; the Q-average drops the masked views)."""
+
+    per_view = True
+    per_view_estimates = True
+
+    def __init__(
+        self, embed_dim: int, state_dim: int, num_views: int, hidden: int = 512, mean: Tensor | None = None
+    ):
+        nn.Module.__init__(self)
+        self.num_views = num_views
+        self.nets = nn.ModuleList(
+            nn.Sequential(
+                nn.Linear(embed_dim, hidden),
+                nn.ReLU(),
+                nn.Linear(hidden, hidden),
+                nn.ReLU(),
+                nn.Linear(hidden, state_dim),
+            )
+            for _ in range(num_views)
+        )
+        self.register_buffer("mean", torch.zeros(state_dim) if mean is None else mean.float().clone())
+
+    def forward(self, views: Tensor, mask: Tensor) -> Tensor:
+        x = torch.relu(views.float())
+        return torch.stack([net(x[:, v]) for v, net in enumerate(self.nets)], 1) + self.mean
+
+
+READOUT_HEADS = {"linear": StateHead, "view_mlp": ViewMLPStateHead, "per_view": PerViewStateHead}
+"""State read-outs by name (``mv-train --readout-head``); ``per_view`` is ``mv_qagg``'s, and only its."""
 
 
 class StateReadoutEncoder(nn.Module):
@@ -357,20 +391,24 @@ class StateReadoutEncoder(nn.Module):
     gripper bit alone; the estimate is part of its network, not an input. ``readout`` and ``mlp``
     run in float32 even when the towers run in bfloat16 (a bfloat16 decimetre carries 8 bits: 2 mm
     at half a metre).
+
+    For ``mv_qagg`` (one Q-network per view) the read-out is :class:`PerViewStateHead`: each view
+    estimates the state from its own image, through its own MLP to its own Q-head, and the views
+    meet only in the average of their Q-values, as in the paper's Q-aggregate.
     """
 
     privileged = False
-    num_heads = 1
 
     def __init__(self, image_encoder: Encoder, state_dim: int, head: str = "linear"):
         super().__init__()
-        if (
-            image_encoder.num_heads != 1
-            or image_encoder.uses_depth
-            or getattr(image_encoder, "privileged", False)
-        ):
+        if image_encoder.uses_depth or getattr(image_encoder, "privileged", False):
             raise ValueError(
-                f"a state read-out takes a fused RGB image encoder, not {type(image_encoder).__name__}"
+                f"a state read-out takes an RGB image encoder, not {type(image_encoder).__name__}"
+            )
+        if image_encoder.q_per_view != (head == "per_view"):
+            raise ValueError(
+                "the per_view read-out is the read-out of an encoder with one Q-network per view (mv_qagg), "
+                f"and such an encoder takes only it; got {type(image_encoder).__name__} with {head!r}"
             )
         if state_dim < 1:
             raise ValueError(f"a state read-out needs the state's size, got {state_dim}")
@@ -383,16 +421,32 @@ class StateReadoutEncoder(nn.Module):
         self.uses_depth = False
         if head not in READOUT_HEADS:
             raise ValueError(f"unknown read-out head {head!r}; valid heads are {', '.join(READOUT_HEADS)}")
+        e, v = image_encoder.embed_dim, image_encoder.num_views
         self.readout = (
-            ViewMLPStateHead(image_encoder.embed_dim, state_dim, image_encoder.num_views)
-            if head == "view_mlp"
-            else StateHead(image_encoder.embed_dim, state_dim)
+            READOUT_HEADS[head](e, state_dim, v) if READOUT_HEADS[head].per_view else StateHead(e, state_dim)
         )
-        e = image_encoder.embed_dim
-        self.mlp = nn.Sequential(nn.Linear(state_dim, 4 * e), nn.ReLU(), nn.Linear(4 * e, e))
+        self.per_view_estimates = getattr(self.readout, "per_view_estimates", False)
+        self.num_heads = v if self.per_view_estimates else 1
+        self.mlp = (
+            nn.ModuleList(self.state_mlp(state_dim, e) for _ in range(v))
+            if self.per_view_estimates
+            else self.state_mlp(state_dim, e)
+        )
+
+    @staticmethod
+    def state_mlp(state_dim: int, embed_dim: int) -> nn.Module:
+        return nn.Sequential(
+            nn.Linear(state_dim, 4 * embed_dim), nn.ReLU(), nn.Linear(4 * embed_dim, embed_dim)
+        )
+
+    @property
+    def estimate_size(self) -> int:
+        """Numbers per frame of :meth:`estimate`: the state's, once per view for a per-view read-out."""
+        return self.readout.out_features * self.num_heads
 
     def estimate(self, rgb: Tensor, view_mask: Tensor | None = None) -> Tensor:
-        """The state estimate (B, D), in decimetres, from the images of the kept views.
+        """The state estimate (B, D), in decimetres, from the images of the kept views; with a
+        per-view read-out, each view's estimate (B, V * D), views after one another.
 
         When the image encoder and read-out are frozen and shared by several networks (the learner's
         online and target networks, see ``Learner.freeze``), the last estimate is kept on the shared
@@ -414,7 +468,7 @@ class StateReadoutEncoder(nn.Module):
             views = self.image_encoder.view_embeddings(rgb)
             m = self.image_encoder.fusion_mask(rgb, view_mask)
             with torch.autocast(rgb.device.type, enabled=False):
-                return self.readout(views, m)
+                return self.readout(views, m).flatten(1)
         emb, w = self.image_encoder(rgb, None, view_mask)
         with torch.autocast(rgb.device.type, enabled=False):
             return self.readout(emb.float(), w)
@@ -422,13 +476,21 @@ class StateReadoutEncoder(nn.Module):
     def forward(
         self, rgb: Tensor, depth: Tensor | None = None, view_mask: Tensor | None = None
     ) -> tuple[Tensor, Tensor]:
-        return self.embed_estimate(self.estimate(rgb, view_mask))
+        emb, weight = self.embed_estimate(self.estimate(rgb, view_mask))
+        if self.per_view_estimates:  # one Q-network per view: the Q-average keeps the given views
+            weight = self.image_encoder.mask(rgb, view_mask)
+        return emb, weight
 
     def embed_estimate(self, est: Tensor) -> tuple[Tensor, Tensor]:
-        """The embedding (B, 1, E) and head weight of a state estimate (B, D) in decimetres."""
+        """The embedding (B, 1, E) and head weight of a state estimate (B, D) in decimetres; of
+        per-view estimates (B, V * D), one embedding per view (B, V, E), every view weighted."""
         with torch.autocast(est.device.type, enabled=False):
-            out = self.mlp(est.float())
-        return out[:, None], torch.ones(est.shape[0], 1, dtype=torch.bool, device=est.device)
+            if self.per_view_estimates:
+                per_view = est.float().reshape(est.shape[0], self.num_heads, -1)
+                out = torch.stack([mlp(per_view[:, k]) for k, mlp in enumerate(self.mlp)], 1)
+            else:
+                out = self.mlp(est.float())[:, None]
+        return out, torch.ones(est.shape[0], out.shape[1], dtype=torch.bool, device=est.device)
 
     def view_embeddings(self, rgb: Tensor) -> Tensor:
         return self.image_encoder.view_embeddings(rgb)

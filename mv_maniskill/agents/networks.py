@@ -337,11 +337,7 @@ class QNetwork(nn.Module):
             for i in range(0, len(rgb), chunk):
                 with autocast(self.tower_precision, rgb.device):
                     out.append(self.encoder.estimate(rgb[i : i + chunk]).float())
-            return (
-                torch.cat(out)
-                if out
-                else torch.zeros(0, self.encoder.readout.out_features, device=rgb.device)
-            )
+            return torch.cat(out) if out else torch.zeros(0, self.encoder.estimate_size, device=rgb.device)
         finally:
             self.encoder.train(was_training)
 

@@ -258,8 +258,10 @@ class StatePretrainer:
             else:
                 views = self.encoder.view_embeddings(x)
                 emb, w = (views, self.view_mask(views)) if self.head.per_view else self.pool(views)
-        err = self.head(emb, w) - self.target[idx]
+        err = self.residual(self.head(emb, w), self.target[idx])
         loss = torch.nn.functional.huber_loss(err, torch.zeros_like(err), delta=HUBER_DELTA, reduction="sum")
+        if err.dim() == 3:  # one estimate per view (mv_qagg's read-out): the mean over the views
+            loss = loss / err.shape[1]
         if self.keypoints is not None:
             target = self.keypoints[idx]  # (B, V, P, 2) in KEYPOINT_SCALE units; shift: (2, B, V) pixels
             if shift is not None:
@@ -280,6 +282,11 @@ class StatePretrainer:
         self.encoder.eval()
         self.steps += 1
         return float(loss.detach())
+
+    @staticmethod
+    def residual(pred: Tensor, target: Tensor) -> Tensor:
+        """Prediction minus label: (B, D), or (B, V, D) where every view estimates the state alone."""
+        return pred - target[:, None] if pred.dim() == 3 else pred - target
 
     def view_mask(self, views: Tensor) -> Tensor:
         """(B, V) bool: the views the encoder fuses in its current mode (``mv_dropout``: a random
@@ -312,7 +319,8 @@ class StatePretrainer:
 
     @torch.no_grad()
     def errors(self, rows: np.ndarray) -> Tensor:
-        """Prediction minus label (metres), (len(rows), D), in eval mode (all views)."""
+        """Prediction minus label (metres), (len(rows), D), in eval mode (all views); where every view
+        estimates the state alone, each view's (len(rows) * V, D)."""
         self.encoder.eval()
         pred = []
         for k in range(0, len(rows), 256):
@@ -324,7 +332,9 @@ class StatePretrainer:
                 else:
                     emb, w = self.encoder(self.images[r], None)
             pred.append(self.head(emb, w))
-        return (torch.cat(pred) - self.target[torch.from_numpy(rows)]) / STATE_SCALE
+        return (
+            self.residual(torch.cat(pred), self.target[torch.from_numpy(rows)]).flatten(0, -2) / STATE_SCALE
+        )
 
     @staticmethod
     def position_errors(err: Tensor) -> Tensor:

@@ -314,9 +314,11 @@ class RunFolder:
         c = ckpt["config"]
         cfg = TrainConfig.from_dict(c)
         weights = ckpt["learner"]["q"]
-        state_dim = (
-            int(weights["encoder.mlp.0.weight"].shape[1]) if "encoder.mlp.0.weight" in weights else None
-        )
+        state_dim = None  # the state a read-out estimates, or state_mlp's input
+        if "encoder.readout.mean" in weights:
+            state_dim = int(weights["encoder.readout.mean"].shape[0])
+        elif "encoder.mlp.0.weight" in weights:
+            state_dim = int(weights["encoder.mlp.0.weight"].shape[1])
         qnet = cfg.build_qnetwork(state_dim)
         try:
             qnet.load_state_dict(weights)

@@ -163,7 +163,9 @@ class TrainConfig:
     draw over all 2^V - 1 subsets (1/7 keep all three views)."""
     readout_head: str = "linear"
     """The state read-out of state_readout: linear (a linear map of the views' mean embedding) or
-    view_mlp (an MLP on every view's own embedding and the view mask, a non-linear triangulation)."""
+    view_mlp (an MLP on every view's own embedding and the view mask, a non-linear triangulation),
+    or per_view (mv_qagg's and only its: each view's own MLP estimates the state from that view alone,
+    for that view's own Q-network)."""
     synthetic_demos: int = 300
     """Scripted demonstrations recorded for MVSynthetic-v0 when no demo_dir is given."""
     replay_episodes: int = 1_000
@@ -273,8 +275,11 @@ class TrainConfig:
             raise UsageError(
                 f"unknown readout head {self.readout_head!r}; valid heads are {', '.join(READOUT_HEADS)}"
             )
-        if self.state_readout and self.encoder == "mv_qagg":
-            raise UsageError("state_readout needs a fused encoder; mv_qagg keeps one Q-head per view")
+        if self.state_readout and (self.encoder == "mv_qagg") != (self.readout_head == "per_view"):
+            raise UsageError(
+                "mv_qagg keeps one Q-network per view: its state read-out is --readout-head per_view, "
+                f"which is its alone (got --encoder {self.encoder} --readout-head {self.readout_head})"
+            )
         if self.cache_estimates and not (self.freeze_encoder and self.state_readout):
             raise UsageError(
                 "cache_estimates caches a frozen state read-out; set freeze_encoder and state_readout"
