@@ -2,10 +2,10 @@
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import torch
@@ -112,25 +112,24 @@ def test_kill_and_resume(tmp_path):
     ]
     cmd += ["--eval-interval", "100000", "--checkpoint-interval", "40"]
     proc = subprocess.Popen(
-        [*cmd, "--total-env-steps", "100000"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+        [*cmd, "--total-env-steps", "100000"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
     )
+    # the run says when each checkpoint is on disk; kill it right after the second one, 40 env steps
+    # before the next: what it did since is lost and must be redone on resume
+    saved, lines = 0, []
     try:
-        deadline = time.time() + 120
-        seen = 0
-        while time.time() < deadline:
-            if (run / "checkpoint.pt").exists():
-                seen = ckpt(run)["env_steps"]
-                if seen >= 80:
-                    break
-            time.sleep(0.2)
-        assert seen >= 80, (
-            proc.stderr.read1().decode() if proc.poll() is not None else "no checkpoint in time"
-        )
-        time.sleep(0.3)  # land between checkpoints
+        for line in proc.stderr:  # ends when the process does
+            lines.append(line)
+            m = re.match(r"\[mv-train\] checkpoint: (\d+) env steps", line)
+            if m and int(m.group(1)) >= 80:
+                saved = int(m.group(1))
+                break
     finally:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
+    assert saved >= 80, "".join(lines[-20:])
     before = ckpt(run)
+    assert before["env_steps"] == saved  # the line came after the file was whole
     target = before["env_steps"] + 60
     out = subprocess.run(
         [*cmd, "--resume", str(run), "--total-env-steps", str(target)], capture_output=True, text=True

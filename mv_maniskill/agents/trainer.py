@@ -19,6 +19,7 @@ reset). Bad settings raise :class:`UsageError` (a ``ValueError``) with a one-lin
 from __future__ import annotations
 
 import dataclasses
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +27,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from mv_maniskill import interface
 from mv_maniskill.agents import build_qnetwork
@@ -649,6 +651,12 @@ class Trainer:
             "pretrained": self.pretrained,
         }
         self.folder.save_checkpoint(state)
+        # one readable line per checkpoint (above a progress bar, if one is drawn): where a run can resume
+        tqdm.write(
+            f"[mv-train] checkpoint: {self.env_steps} env steps, {self.learner.updates} updates "
+            f"-> {self.folder.checkpoint_path}",
+            file=sys.stderr,
+        )
 
     def collect_seed(self) -> int:
         """Reset seed of the collection envs, new after every episode written (start, resume, and the
