@@ -31,10 +31,9 @@ TRAIN=(--task "$TASK" --encoder mv_dropout --demo-dir "outputs/demos_$TASK" --nu
 if [ -f "$RUN/checkpoint.pt" ]; then TRAIN+=(--resume "$RUN"); fi
 $B/mv-train "${TRAIN[@]}"
 $B/mv-eval --run "$RUN" --episodes "$EVAL_EPISODES"
-SHIPPED_IMAGE=results/stack_large__mv_dropout__recipe300  # _q0 .. _q4: one ensemble
-echo "[main] the shipped Stacking I image agent (${SHIPPED_IMAGE}_q0..q4, one ensemble), on every subset of its cameras:"
-$B/mv-eval --run "${SHIPPED_IMAGE}_q0" --ensemble "${SHIPPED_IMAGE}"_q{1,2,3,4} \
-  --episodes "$EVAL_EPISODES" --seed 4000000 --out outputs/shipped_image_agent
+SHIPPED_IMAGE=results/stack_large__mv_dropout__recipe300_ensemble5  # its ensemble.json: the runs _q0 .. _q4
+echo "[main] the shipped Stacking I image agent ($SHIPPED_IMAGE, an ensemble of five runs), on every subset of its cameras:"
+$B/mv-eval --run "$SHIPPED_IMAGE" --episodes "$EVAL_EPISODES" --seed 4000000 --out outputs/shipped_image_agent
 SHIPPED=results/stack_large__state_mlp__offline_cql1
 echo "[main] the shipped Stacking I agent ($SHIPPED; privileged state, a diagnosis, not the image agent):"
 $B/mv-eval --run "$SHIPPED" --episodes "$EVAL_EPISODES" --cem-samples 64 --seed 4000000 --out outputs/shipped_state_agent

@@ -68,3 +68,14 @@ def test_mv_drift_sweeps_cells_and_reuses_them(tmp_path, capsys):
     assert capsys.readouterr().out.count("reusing 1 finished cell(s)") == 2
     assert main([str(tmp_path / "r"), "--camera-noise", "-1", "--out", str(tmp_path / "d2")]) == 2
     assert "noise must be at least 0" in capsys.readouterr().err
+    # an ensemble folder (mv-eval --ensemble) is swept as one agent, its cells keyed on every member
+    from mv_maniskill.cli.evaluate import main as eval_main
+
+    ens = tmp_path / "ens"
+    assert eval_main(["--run", str(tmp_path / "r"), "--ensemble", str(tmp_path / "r"), "--episodes", "1",
+                      "--num-envs", "1", "--subsets", "left", "--out", str(ens), "--no-progress"]) == 0  # fmt: skip
+    assert main([str(ens), *args[1:3], "--bin-noise", "1", "--episodes", "1", "--num-envs", "1",
+                 "--out", str(tmp_path / "d3"), "--no-progress"]) == 0  # fmt: skip
+    (cell,) = csv.DictReader((tmp_path / "d3" / "ens" / "cam0_bin1" / "eval_subsets.csv").open())
+    first, second = cell["checkpoint"].split("+")
+    assert first == second and cell["views"] == "shoulder+left+right"

@@ -1,9 +1,11 @@
 """mv-eval: a trained run evaluated on every subset of its views."""
 
 import csv
+import json
 
 import pytest
 
+from mv_maniskill.cli.drift import main as drift_main
 from mv_maniskill.cli.evaluate import all_subsets, main, parse_subsets
 from mv_maniskill.cli.train import main as train_main
 
@@ -154,6 +156,24 @@ def test_an_ensemble_of_runs_is_evaluated_as_one_agent(run_dir, tmp_path, capsys
     (row,) = csv.DictReader((out / "eval_subsets.csv").open())
     one = row["checkpoint"].split("+")
     assert len(one) == 2 and one[0] == one[1] and int(row["episodes"]) == 2
+    # the folder of its cells now stands for the ensemble: evaluated again as --run, its cell is reused
+    listed = json.loads((out / "ensemble.json").read_text())["members"]
+    assert len(listed) == 2 and all(
+        not m.startswith("/") and (out / m).resolve() == run_dir.resolve() for m in listed
+    )
+    capsys.readouterr()
+    assert main(["--run", str(out), "--episodes", "2", "--subsets", "left", "--no-progress"]) == 0
+    assert "reusing 1 finished cell" in capsys.readouterr().out
+    # the synthetic task has no cameras to move (mv-drift on an ensemble: tests/test_drift.py)
+    assert drift_main([str(out), "--episodes", "2", "--out", str(tmp_path / "drift"), "--no-progress"]) == 2
+    assert "MVSynthetic-v0 has no cameras or bins to move" in capsys.readouterr().err
+    assert main([*args, "--ensemble", str(run_dir), "--out", str(run_dir)]) == 2
+    assert "is a member of the ensemble" in capsys.readouterr().err
+    assert (
+        main(["--run", str(out), "--ensemble", str(run_dir), "--out", str(tmp_path / "e2"), "--no-progress"])
+        == 2
+    )
+    assert "already an ensemble" in capsys.readouterr().err
 
 
 def test_eval_of_a_hand_built_q_gives_the_successes_known_in_advance(tmp_path):

@@ -338,3 +338,65 @@ def load_run(path: str | Path):
     """:meth:`RunFolder.load` of a run folder, or of the folder of a ``checkpoint.pt`` path."""
     path = Path(path)
     return (RunFolder(path.parent, path.name) if path.is_file() else RunFolder(path)).load()
+
+
+ENSEMBLE_FILE = "ensemble.json"
+"""In a folder that stands for an ensemble of runs: ``{"members": [run folders, relative to it]}``."""
+
+
+def write_ensemble(folder: str | Path, members: list[Path]) -> None:
+    """Make ``folder`` stand for the ensemble of the run folders ``members`` (atomically): its
+    ``ensemble.json`` (paths relative to ``folder``, so a folder moved with its members still reads)
+    and the first member's ``config.json`` (what ``mv-table`` reads of the encoder and views)."""
+    import os
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    rel = [os.path.relpath(Path(m).resolve(), folder.resolve()) for m in members]
+    atomic_write_text(folder / ENSEMBLE_FILE, json.dumps({"members": rel}, indent=2) + "\n")
+    config = Path(members[0]) / "config.json"
+    if config.exists():
+        atomic_write_text(folder / "config.json", config.read_text())
+
+
+def ensemble_members(folder: str | Path) -> list[Path] | None:
+    """The member run folders of an ensemble folder (see :func:`write_ensemble`); None for a run."""
+    folder = Path(folder)
+    path = folder / ENSEMBLE_FILE
+    if not path.is_file():
+        return None
+    try:
+        members = [folder / m for m in json.loads(path.read_text())["members"]]
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(
+            f"{path} is not an ensemble file ({e}); it lists run folders as {{'members': [...]}}"
+        ) from None
+    if not members:
+        raise ValueError(f"{path} lists no member run")
+    return members
+
+
+def load_agent(path: str | Path, more: list[Path] | tuple[Path, ...] = ()):
+    """What acts for ``path``: :func:`load_run` of a run folder, or, for an ensemble folder (or a run
+    with ``more`` runs), a :class:`mv_maniskill.agents.networks.QEnsemble` of its members (same task
+    and views required). Returns ``(first member's config, Q-network, its raw config, its env steps,
+    the member folders)``."""
+    from mv_maniskill.agents.networks import QEnsemble
+
+    listed = ensemble_members(path)
+    if listed is not None and more:
+        raise ValueError(f"{path} is already an ensemble ({ENSEMBLE_FILE}); give its members no further runs")
+    members = listed if listed is not None else [Path(path), *map(Path, more)]
+    cfg, qnet, raw, env_steps = load_run(members[0])
+    if len(members) == 1 and listed is None:
+        return cfg, qnet, raw, env_steps, members
+    nets = [qnet]
+    for other in members[1:]:
+        ocfg, oq, _, _ = load_run(other)
+        if (ocfg.task, tuple(ocfg.views)) != (cfg.task, tuple(cfg.views)):
+            raise ValueError(
+                f"ensemble member {other} is {ocfg.task} with views {', '.join(ocfg.views)}; "
+                f"{members[0]} is {cfg.task} with views {', '.join(cfg.views)}"
+            )
+        nets.append(oq)
+    return cfg, QEnsemble(nets).eval(), raw, env_steps, members

@@ -5,7 +5,8 @@ Example::
     mv-drift results/stack_large__mv_towers__readout_2k_ss results/stack_large__mv_dropout__readout_2k_ss \\
         --camera-noise 0 0.01 0.02 0.04 0.08 --bin-noise 1 2 --episodes 100 --out drift
 
-Every run is evaluated with all its views (greedy, the same seeds in every cell) under each camera
+A PATH may be a folder that stands for an ensemble of runs (``mv-eval --ensemble ... --out DIR``
+writes its ``ensemble.json``), swept as one agent. Every run is evaluated with all its views (greedy, the same seeds in every cell) under each camera
 noise (the std of the per-episode uniform noise on each camera's eye, look-at point and up vector;
 training used 0.01) and each scale of the bins' position noise (1 = the paper's ranges). Each cell
 is an ``mv-eval`` evaluation in ``OUT/<run>/cam<c>_bin<b>/`` and is reused when run again (so a
@@ -30,7 +31,8 @@ class DriftConfig:
     """Success of trained runs against camera and bin noise beyond what they were trained with."""
 
     runs: tyro.conf.Positional[tuple[Path, ...]]
-    """Run folders written by mv-train (or result folders holding checkpoint.pt and config.json)."""
+    """Run folders written by mv-train (or result folders holding checkpoint.pt and config.json), or
+    ensemble folders (ensemble.json, written by mv-eval --ensemble)."""
     camera_noise: tuple[float, ...] = (0.0, 0.01, 0.02, 0.04, 0.08)
     """Camera pose noise stds to evaluate (training: 0.01)."""
     bin_noise: tuple[float, ...] = (1.0, 2.0)

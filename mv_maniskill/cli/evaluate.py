@@ -28,7 +28,7 @@ import torch
 import tyro
 from tqdm import tqdm
 
-from mv_maniskill.agents.run import load_run
+from mv_maniskill.agents.run import load_agent, write_ensemble
 from mv_maniskill.interface import EVAL_SEED
 
 
@@ -37,7 +37,8 @@ class EvalConfig:
     """Success rate of a trained agent on each subset of its camera views."""
 
     run: Path
-    """Run folder written by mv-train (holds checkpoint.pt and config.json)."""
+    """Run folder written by mv-train (holds checkpoint.pt and config.json), or a folder that stands
+    for an ensemble (its ensemble.json, written by an evaluation with --ensemble)."""
     episodes: int = 50
     """Greedy episodes per view subset."""
     subsets: tuple[str, ...] = ()
@@ -67,7 +68,8 @@ class EvalConfig:
     ensemble: tuple[Path, ...] = ()
     """Further run folders whose Q-networks act together with RUN's as one ensemble: an action's
     value is the mean of the members' Q-value probabilities (same task and views required; needs
-    --out, and the cells are keyed on every member's checkpoint)."""
+    --out, and the cells are keyed on every member's checkpoint). OUT then stands for the ensemble
+    (ensemble.json lists the members): --run OUT, mv-drift OUT and mv-table OUT read it as one agent."""
     video_scale: int = 4
     """Upscaling of the rendered views in the videos (nearest neighbour)."""
     progress: bool = True
@@ -162,26 +164,22 @@ def run(cfg: EvalConfig) -> list[dict]:
     if cfg.episodes < 1 or cfg.num_envs < 1:
         raise ValueError(f"episodes and num_envs must be at least 1, got {cfg.episodes} and {cfg.num_envs}")
     from mv_maniskill.agents.encoders import PRIVILEGED_ENCODERS
+    from mv_maniskill.tasks import is_simulated
 
-    tcfg, qnet, _, env_steps = load_run(cfg.run)
-    digest = checkpoint_digest(cfg.run)
-    if cfg.ensemble:
-        from mv_maniskill.agents.networks import QEnsemble
-
-        if cfg.out is None:
-            raise ValueError("an ensemble's cells are not one run's; pass --out for them")
-        members, digests = [qnet], [digest]
-        for other in cfg.ensemble:
-            ocfg, oq, _, _ = load_run(other)
-            if (ocfg.task, tuple(ocfg.views)) != (tcfg.task, tuple(tcfg.views)):
-                raise ValueError(
-                    f"ensemble member {other} is {ocfg.task} with views {', '.join(ocfg.views)}; "
-                    f"{cfg.run} is {tcfg.task} with views {', '.join(tcfg.views)}"
-                )
-            members.append(oq)
-            digests.append(checkpoint_digest(other))
-        qnet = QEnsemble(members).eval()
-        digest = "+".join(digests)
+    if cfg.ensemble and cfg.out is None:
+        raise ValueError("an ensemble's cells are not one run's; pass --out for them")
+    if cfg.ensemble and any(Path(cfg.out).resolve() == Path(m).resolve() for m in (cfg.run, *cfg.ensemble)):
+        raise ValueError(
+            f"--out {cfg.out} is a member of the ensemble; give the ensemble a folder of its own"
+        )
+    tcfg, qnet, _, env_steps, members = load_agent(cfg.run, cfg.ensemble)
+    digest = "+".join(checkpoint_digest(m) for m in members)
+    if (cfg.camera_noise is not None or cfg.bin_noise is not None) and not is_simulated(tcfg.task):
+        raise ValueError(
+            f"{tcfg.task} has no cameras or bins to move; camera and bin noise are the simulated tasks'"
+        )
+    if len(members) > 1 and cfg.ensemble:
+        write_ensemble(cfg.out, members)  # the folder of its cells now stands for the ensemble
     if tcfg.encoder in PRIVILEGED_ENCODERS and not cfg.subsets:
         # a privileged-state agent sees no camera, so every subset would be the same evaluation
         print(f"{tcfg.encoder} reads privileged state, not images: one evaluation, no view subsets")
@@ -285,7 +283,7 @@ def run(cfg: EvalConfig) -> list[dict]:
         rows,
         out / "eval_subsets.png",
         f"{tcfg.task} {tcfg.encoder} after {env_steps} env steps"
-        + (f", ensemble of {len(cfg.ensemble) + 1}" if cfg.ensemble else ""),
+        + (f", ensemble of {len(members)}" if len(members) > 1 else ""),
     )
     print(
         f"\n{tcfg.task}, encoder {tcfg.encoder}, {env_steps} env steps, {cfg.episodes} episodes per subset\n"
