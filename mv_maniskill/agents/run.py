@@ -254,6 +254,12 @@ class RunFolder:
     def has_checkpoint(self) -> bool:
         return self.checkpoint_path.exists()
 
+    def checkpoint_digest(self) -> str:
+        """The first 12 hex digits of the checkpoint's SHA-1: which weights an evaluation measured."""
+        import hashlib
+
+        return hashlib.sha1(self.checkpoint_path.read_bytes()).hexdigest()[:12]
+
     def create(self) -> None:
         self.root.mkdir(parents=True, exist_ok=True)
 
@@ -334,10 +340,15 @@ def config_dict(cfg) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
 
 
+def run_folder(path: str | Path) -> RunFolder:
+    """The :class:`RunFolder` of a run folder, or of the folder of a checkpoint file's path."""
+    path = Path(path)
+    return RunFolder(path.parent, path.name) if path.is_file() else RunFolder(path)
+
+
 def load_run(path: str | Path):
     """:meth:`RunFolder.load` of a run folder, or of the folder of a ``checkpoint.pt`` path."""
-    path = Path(path)
-    return (RunFolder(path.parent, path.name) if path.is_file() else RunFolder(path)).load()
+    return run_folder(path).load()
 
 
 ENSEMBLE_FILE = "ensemble.json"

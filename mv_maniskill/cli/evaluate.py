@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import hashlib
 import itertools
 import time
 from dataclasses import dataclass
@@ -28,7 +27,7 @@ import torch
 import tyro
 from tqdm import tqdm
 
-from mv_maniskill.agents.run import load_agent, write_ensemble
+from mv_maniskill.agents.run import load_agent, run_folder, write_ensemble
 from mv_maniskill.interface import EVAL_SEED
 
 
@@ -121,13 +120,6 @@ def acting_cem(tcfg, samples: int | None = None, iterations: int | None = None):
     )
 
 
-def checkpoint_digest(path: Path) -> str:
-    """The first 12 hex digits of the SHA-1 of a checkpoint file (or of a run folder's
-    ``checkpoint.pt``): which weights a cell measured."""
-    path = Path(path)
-    return hashlib.sha1((path / "checkpoint.pt" if path.is_dir() else path).read_bytes()).hexdigest()[:12]
-
-
 def read_rows(path: Path) -> list[dict[str, str]]:
     """The rows of an ``eval_subsets.csv`` (none when it does not exist)."""
     if not path.exists():
@@ -173,7 +165,7 @@ def run(cfg: EvalConfig) -> list[dict]:
             f"--out {cfg.out} is a member of the ensemble; give the ensemble a folder of its own"
         )
     tcfg, qnet, _, env_steps, members = load_agent(cfg.run, cfg.ensemble)
-    digest = "+".join(checkpoint_digest(m) for m in members)
+    digest = "+".join(run_folder(m).checkpoint_digest() for m in members)
     if (cfg.camera_noise is not None or cfg.bin_noise is not None) and not is_simulated(tcfg.task):
         raise ValueError(
             f"{tcfg.task} has no cameras or bins to move; camera and bin noise are the simulated tasks'"
