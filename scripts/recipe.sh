@@ -15,7 +15,8 @@
 # ENCODER picks the image encoder (mv_dropout by default; the single-view encoders get twice the
 # pretraining and Q-learning updates, as in the paper, unless PRETRAIN/OFFLINE are given), DEMOS_FROM=DIR
 # takes DIR's demonstrations instead of recording new ones (the same episodes for every encoder; their
-# recording time is counted as this job's collect stage).
+# recording time is counted as this job's collect stage; for sv_rgbd, which reads depth, the image
+# episodes are recorded again with depth, the same seeds, and that time is its collect stage).
 # Usage: bash scripts/recipe.sh            (TASK=MVStackLarge-v1 DEMOS=300 PRETRAIN=16000 QSEEDS=5 by default)
 #        ENCODER=mv_towers DEMOS_FROM=runs/recipe_sl_300 OUT=runs/recipe_sl_300_mv_towers bash scripts/recipe.sh
 #        TASK=MVInsertion-v1 OUT=runs/recipe_ins_300 bash scripts/recipe.sh
@@ -49,6 +50,9 @@ TASK="${TASK:-MVStackLarge-v1}"
 OUT="${OUT:-runs/recipe_${TASK}_${DEMOS}}"
 DEMOS_FROM="${DEMOS_FROM:-}"
 DEMO_SOURCE="${DEMOS_FROM:-$OUT}"
+DEMO_IMAGES="$DEMO_SOURCE/demos_rgb"
+# sv_rgbd reads depth: its image demonstrations (the same seeds, so the same episodes) are recorded here
+if [ "$ENCODER" = sv_rgbd ]; then DEMO_IMAGES="$OUT/demos_rgbd"; fi
 mkdir -p "$OUT"
 [ -f "$OUT/stages.csv" ] || echo "stage,seconds" > "$OUT/stages.csv"
 
@@ -67,7 +71,7 @@ qlearn() {  # qlearn SEED EXTRA...: one Q-learning run, resumed from its checkpo
   local seed=$1 run="$OUT/q$1"
   shift
   local args=(--task "$TASK" --encoder "$ENCODER" "${ENCODER_ARGS[@]}"
-    --tower deep_spatial_softmax --demo-dir "$DEMO_SOURCE/demos_rgb" --state-readout --freeze-encoder
+    --tower deep_spatial_softmax --demo-dir "$DEMO_IMAGES" --state-readout --freeze-encoder
     --offline-updates "$OFFLINE" --total-env-steps 2 --num-envs 2 --eval-episodes "$TRAIN_EVAL"
     --offline-eval-interval 2500 --learner.n-step 3 --embed-dim 256 --learner.lr 1e-4 --head-merge concat
     --layer-norm --action-features canonical --demo-fraction 0.5 --learner.mc-bound --learner.cql-weight 1.0
@@ -79,6 +83,12 @@ qlearn() {  # qlearn SEED EXTRA...: one Q-learning run, resumed from its checkpo
 }
 
 collect() {
+  if [ "$ENCODER" = sv_rgbd ]; then
+    $B/mv-collect --task "$TASK" --out "$DEMO_IMAGES" --episodes "$DEMOS" --cameras shoulder --no-progress
+    if [ -n "$DEMOS_FROM" ]; then return; fi  # the state labels are DEMOS_FROM's
+    $B/mv-collect --task "$TASK" --out "$OUT/demos_state" --episodes "$DEMOS" --state --no-progress
+    return
+  fi
   if [ -n "$DEMOS_FROM" ]; then
     echo "[recipe] demonstrations: $DEMOS_FROM (recorded in its collect stage)"
     awk -F, '$1 == "collect" {print $2}' "$DEMOS_FROM/stages.csv" > "$OUT/.collect_seconds"

@@ -119,13 +119,12 @@ def test_view_embeddings_are_what_the_encoder_fuses(name):
     torch.manual_seed(0)
     enc = make_encoder(name, v, RES, embed_dim=8, channels=4).eval()
     obs = obs_batch(4, v, enc.uses_depth)
-    if enc.uses_depth:  # sv_rgbd fuses RGB and depth in one layer: no per-view RGB embedding
-        with pytest.raises(ValueError, match="no per-view RGB towers"):
+    if enc.uses_depth:  # sv_rgbd's one view is its RGB and depth fused
+        with pytest.raises(ValueError, match="sv_rgbd needs depth images"):
             enc.view_embeddings(obs["rgb"])
-        return
-    views = enc.view_embeddings(obs["rgb"])
+    views = enc.view_embeddings(obs["rgb"], obs.get("depth"))
     assert views.shape == (4, v, 8)
-    emb, w = enc(obs["rgb"], None)
+    emb, w = enc(obs["rgb"], obs.get("depth"))
     # fused encoders average their views' embeddings; mv_qagg keeps one head per view
     fused = views if enc.q_per_view else views.mean(1, keepdim=True)
     torch.testing.assert_close(emb.float(), fused, atol=1e-5, rtol=1e-5)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from mv_maniskill.agents import build_qnetwork
 from mv_maniskill.agents.encoders import make_encoder
 from mv_maniskill.agents.pretrain import (
     KEYPOINT_SCALE,
@@ -52,6 +53,35 @@ def test_pretraining_regresses_a_position_that_the_images_show():
     assert res.steps == 400
     assert res.heldout_rmse < 0.4 * floor  # within 2 px of a square it never saw at that place and time
     assert res.heldout_rmse < 0.5 * before
+
+
+def test_rgbd_pretraining_reads_a_position_that_only_the_depth_image_shows():
+    """sv_rgbd's state read-out: black RGB images, the square drawn in depth alone (near, 0.3 m, on a
+    far 1 m background, in millimetres): the estimate can only come through the depth tower, and the
+    RGB and depth of a frame are shifted together (else the label would not follow its image)."""
+    torch.manual_seed(0)
+    frames, states = square_episodes(60)
+    depth = [np.where(f[..., :1] > 0, 300, 1000).astype(np.uint16) for f in frames]
+    black = [np.zeros_like(f) for f in frames]
+    qnet = build_qnetwork(
+        "sv_rgbd", 1, 16, embed_dim=32, channels=16, state_dim=2, state_readout=True, readout_head="view_mlp"
+    )
+    enc = qnet.encoder
+    pt = StatePretrainer(enc.image_encoder, black, states, batch_size=32, lr=3e-3, augment_pad=2, seed=0,
+                         heldout=0.2, head=enc.readout, depth=depth)  # fmt: skip
+    floor = float(
+        (pt.head.mean / 10 - pt.target[torch.from_numpy(pt.test_rows)] / 10).pow(2).sum(-1).mean().sqrt()
+    )
+    for _ in range(400):
+        pt.step()
+    assert pt.result().heldout_rmse < 0.5 * floor
+    # the trained read-out gives the same estimate through the Q-network's own path (images + depth)
+    rows = torch.from_numpy(pt.test_rows[:8])
+    est = qnet.estimate_frames(pt.images[rows], pt.depth[rows])
+    err = pt.errors(pt.test_rows[:8]) * 10 + pt.target[rows]
+    torch.testing.assert_close(est, err, atol=1e-4, rtol=0)
+    with pytest.raises(ValueError, match="one depth array per image episode"):
+        StatePretrainer(enc.image_encoder, black, states, head=enc.readout, depth=depth[:-1])
 
 
 def test_keypoint_supervision_finds_the_square_in_shifted_images():
@@ -135,6 +165,7 @@ def paired_demos(tmp_path_factory):
     common = ["--task", TASK, "--episodes", "2", "--seed", "3", "--policy", "demo", "--no-progress"]
     assert collect.main([*common, "--out", str(root / "rgb"), "--resolution", "16", "--no-depth"]) == 0
     assert collect.main([*common, "--out", str(root / "state"), "--state"]) == 0
+    assert collect.main([*common, "--out", str(root / "rgbd"), "--resolution", "16"]) == 0  # with depth
     return root
 
 
@@ -195,7 +226,7 @@ def test_mv_train_pretrains_then_freezes_the_encoder(paired_demos, tmp_path, cap
     assert "--pretrain-state-dir" in capsys.readouterr().err
     full = args + ["--pretrain-updates", "10", "--pretrain-state-dir", str(paired_demos / "state")]
     assert train_main([*full, "--encoder", "sv_rgbd"]) == 2
-    assert "needs depth" in capsys.readouterr().err
+    assert "sv_rgbd reads depth, so its demonstrations need it too" in capsys.readouterr().err
     assert train_main(full + ["--freeze-encoder"]) == 0
     ck = torch.load(tmp_path / "r" / "checkpoint.pt", weights_only=False)
     assert ck["pretrained"] is True and ck["learner"]["updates"] >= 5
@@ -288,6 +319,26 @@ def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demo
     assert any(",time/cache_estimates_s," in r for r in rows)
     assert eval_main(["--run", str(tmp_path / "ro_qagg"), "--episodes", "1", "--num-envs", "1",
                       "--subsets", "left", "--out", str(tmp_path / "eval_qagg"), "--no-progress"]) == 0  # fmt: skip
+    # sv_rgbd: its towers read RGB and depth, pretrained on both, cached, evaluated on its one view
+    rgbd = [a if a != str(paired_demos / "rgb") else str(paired_demos / "rgbd") for a in full]
+    rgbd += [
+        "--state-readout",
+        "--encoder",
+        "sv_rgbd",
+        "--readout-head",
+        "view_mlp",
+        "--pretrain-keypoints",
+        "1.0",
+    ]
+    assert train_main([*rgbd, "--freeze-encoder", "--cache-estimates", "--run-name", "ro_rgbd"]) == 0
+    cfg_d, qnet_d, _, _ = load_run(tmp_path / "ro_rgbd")
+    assert cfg_d.views == ("shoulder",) and qnet_d.uses_depth and qnet_d.encoder.readout.per_view
+    rows = (tmp_path / "ro_rgbd" / "metrics.csv").read_text().splitlines()
+    assert any(",time/cache_estimates_s," in r for r in rows) and any(
+        ",pretrain/heldout_keypoint_px," in r for r in rows
+    )
+    assert eval_main(["--run", str(tmp_path / "ro_rgbd"), "--episodes", "1", "--num-envs", "1",
+                      "--out", str(tmp_path / "eval_rgbd"), "--no-progress"]) == 0  # fmt: skip
     capsys.readouterr()
     out = tmp_path / "eval"
     assert eval_main(["--run", str(tmp_path / "ro"), "--episodes", "1", "--num-envs", "1",

@@ -105,8 +105,9 @@ class Encoder(nn.Module):
     def tower(self, in_channels: int = 3, scale: float = RGB_SCALE) -> nn.Module:
         return TOWERS[self.tower_kind](in_channels, self.resolution, self.embed_dim, self.channels, scale)
 
-    def view_embeddings(self, rgb: Tensor) -> Tensor:
-        """Each view's own tower embedding (B, V, E), before any fusion (for per-view supervision)."""
+    def view_embeddings(self, rgb: Tensor, depth: Tensor | None = None) -> Tensor:
+        """Each view's own tower embedding (B, V, E), before any fusion (for per-view supervision);
+        ``depth``: for encoders that read it (``sv_rgbd``: its one view's RGB-D embedding)."""
         raise ValueError(f"{type(self).__name__} has no per-view RGB towers")
 
     def training_mask(self, m: Tensor) -> Tensor:
@@ -142,7 +143,7 @@ class SingleViewEncoder(Encoder):
         m = self.mask(rgb, view_mask)
         return self.rgb_tower(rgb[:, 0])[:, None], m[:, :1]
 
-    def view_embeddings(self, rgb: Tensor) -> Tensor:
+    def view_embeddings(self, rgb: Tensor, depth: Tensor | None = None) -> Tensor:
         self.mask(rgb, None)
         return self.rgb_tower(rgb[:, 0])[:, None].float()
 
@@ -161,11 +162,15 @@ class RGBDEncoder(Encoder):
     def forward(
         self, rgb: Tensor, depth: Tensor | None, view_mask: Tensor | None = None
     ) -> tuple[Tensor, Tensor]:
+        m = self.mask(rgb, view_mask)
+        return self.view_embeddings(rgb, depth), m[:, :1]
+
+    def view_embeddings(self, rgb: Tensor, depth: Tensor | None = None) -> Tensor:
         if depth is None:
             raise ValueError("sv_rgbd needs depth images (obs_mode='rgb+depth')")
-        m = self.mask(rgb, view_mask)
+        self.mask(rgb, None)
         e = torch.cat([self.rgb_tower(rgb[:, 0]), self.depth_tower(depth[:, 0])], -1)
-        return self.fuse(torch.relu(e))[:, None], m[:, :1]
+        return self.fuse(torch.relu(e))[:, None]
 
 
 class MultiTowerEncoder(Encoder):
@@ -174,7 +179,7 @@ class MultiTowerEncoder(Encoder):
     def build(self) -> None:
         self.towers = nn.ModuleList(self.tower() for _ in range(self.num_views))
 
-    def view_embeddings(self, rgb: Tensor) -> Tensor:
+    def view_embeddings(self, rgb: Tensor, depth: Tensor | None = None) -> Tensor:
         self.mask(rgb, None)
         return torch.stack([t(rgb[:, i]).float() for i, t in enumerate(self.towers)], 1)
 
@@ -222,7 +227,7 @@ class SiameseEncoder(Encoder):
         ones = torch.ones(rgb.shape[0], 1, dtype=torch.bool, device=rgb.device)
         return (total / m.sum(1, keepdim=True).float())[:, None], ones
 
-    def view_embeddings(self, rgb: Tensor) -> Tensor:
+    def view_embeddings(self, rgb: Tensor, depth: Tensor | None = None) -> Tensor:
         self.mask(rgb, None)
         b, v = rgb.shape[:2]
         return self.shared_tower(rgb.flatten(0, 1)).float().reshape(b, v, -1)
@@ -249,7 +254,7 @@ class QAggregateEncoder(Encoder):
         )
         return emb, m
 
-    def view_embeddings(self, rgb: Tensor) -> Tensor:
+    def view_embeddings(self, rgb: Tensor, depth: Tensor | None = None) -> Tensor:
         self.mask(rgb, None)
         return torch.stack([t(rgb[:, i]).float() for i, t in enumerate(self.towers)], 1)
 
@@ -401,10 +406,8 @@ class StateReadoutEncoder(nn.Module):
 
     def __init__(self, image_encoder: Encoder, state_dim: int, head: str = "linear"):
         super().__init__()
-        if image_encoder.uses_depth or getattr(image_encoder, "privileged", False):
-            raise ValueError(
-                f"a state read-out takes an RGB image encoder, not {type(image_encoder).__name__}"
-            )
+        if getattr(image_encoder, "privileged", False):
+            raise ValueError(f"a state read-out takes an image encoder, not {type(image_encoder).__name__}")
         if image_encoder.q_per_view != (head == "per_view"):
             raise ValueError(
                 "the per_view read-out is the read-out of an encoder with one Q-network per view (mv_qagg), "
@@ -418,7 +421,7 @@ class StateReadoutEncoder(nn.Module):
             image_encoder.resolution,
             image_encoder.embed_dim,
         )
-        self.uses_depth = False
+        self.uses_depth = image_encoder.uses_depth
         if head not in READOUT_HEADS:
             raise ValueError(f"unknown read-out head {head!r}; valid heads are {', '.join(READOUT_HEADS)}")
         e, v = image_encoder.embed_dim, image_encoder.num_views
@@ -444,7 +447,7 @@ class StateReadoutEncoder(nn.Module):
         """Numbers per frame of :meth:`estimate`: the state's, once per view for a per-view read-out."""
         return self.readout.out_features * self.num_heads
 
-    def estimate(self, rgb: Tensor, view_mask: Tensor | None = None) -> Tensor:
+    def estimate(self, rgb: Tensor, view_mask: Tensor | None = None, depth: Tensor | None = None) -> Tensor:
         """The state estimate (B, D), in decimetres, from the images of the kept views; with a
         per-view read-out, each view's estimate (B, V * D), views after one another.
 
@@ -456,27 +459,35 @@ class StateReadoutEncoder(nn.Module):
             p.requires_grad for p in self.image_encoder.parameters()
         )
         memo = getattr(self.readout, "_memo", None)
-        if fixed and memo is not None and memo[0] is rgb and memo[1] == rgb._version and memo[2] is view_mask:
-            return memo[3]
-        out = self._estimate(rgb, view_mask)
+        versions = (rgb._version, None if depth is None else depth._version)
+        if (
+            fixed
+            and memo is not None
+            and memo[0] is rgb
+            and memo[2] is view_mask
+            and memo[3] is depth
+            and memo[1] == versions
+        ):
+            return memo[4]
+        out = self._estimate(rgb, view_mask, depth)
         if fixed and not torch.is_grad_enabled():
-            self.readout._memo = (rgb, rgb._version, view_mask, out)
+            self.readout._memo = (rgb, versions, view_mask, depth, out)
         return out
 
-    def _estimate(self, rgb: Tensor, view_mask: Tensor | None) -> Tensor:
+    def _estimate(self, rgb: Tensor, view_mask: Tensor | None, depth: Tensor | None = None) -> Tensor:
         if self.readout.per_view:
-            views = self.image_encoder.view_embeddings(rgb)
+            views = self.image_encoder.view_embeddings(rgb, depth)
             m = self.image_encoder.fusion_mask(rgb, view_mask)
             with torch.autocast(rgb.device.type, enabled=False):
                 return self.readout(views, m).flatten(1)
-        emb, w = self.image_encoder(rgb, None, view_mask)
+        emb, w = self.image_encoder(rgb, depth, view_mask)
         with torch.autocast(rgb.device.type, enabled=False):
             return self.readout(emb.float(), w)
 
     def forward(
         self, rgb: Tensor, depth: Tensor | None = None, view_mask: Tensor | None = None
     ) -> tuple[Tensor, Tensor]:
-        emb, weight = self.embed_estimate(self.estimate(rgb, view_mask))
+        emb, weight = self.embed_estimate(self.estimate(rgb, view_mask, depth))
         if self.per_view_estimates:  # one Q-network per view: the Q-average keeps the given views
             weight = self.image_encoder.mask(rgb, view_mask)
         return emb, weight
@@ -492,8 +503,8 @@ class StateReadoutEncoder(nn.Module):
                 out = self.mlp(est.float())[:, None]
         return out, torch.ones(est.shape[0], out.shape[1], dtype=torch.bool, device=est.device)
 
-    def view_embeddings(self, rgb: Tensor) -> Tensor:
-        return self.image_encoder.view_embeddings(rgb)
+    def view_embeddings(self, rgb: Tensor, depth: Tensor | None = None) -> Tensor:
+        return self.image_encoder.view_embeddings(rgb, depth)
 
     def pretrained_parts(self) -> list[nn.Module]:
         """What state-supervised pretraining trains (and ``--freeze-encoder`` keeps fixed)."""

@@ -155,12 +155,13 @@ class Learner:
                 setattr(parent, path[-1], part)
         self.frozen = list(parts)
 
-    def estimate_frames(self, rgb: np.ndarray) -> np.ndarray:
+    def estimate_frames(self, rgb: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:
         """The frozen state read-out's estimates (N, D) of N frames of images (N, V, H, W, 3) uint8:
         what :meth:`EpisodeReplay.cache_estimates` stores in place of the images."""
         if not self.frozen:
             raise ValueError("cached estimates need a frozen state read-out (Learner.freeze first)")
-        return self.q.estimate_frames(torch.as_tensor(rgb, device=self.device)).cpu().numpy()
+        d = None if depth is None or not self.q.uses_depth else torch.as_tensor(depth, device=self.device)
+        return self.q.estimate_frames(torch.as_tensor(rgb, device=self.device), d).cpu().numpy()
 
     def encode(self, net: QNetwork, obs: dict[str, Tensor]) -> State:
         """``net``'s state of a batch's observations: images, or the cached estimates of its frozen read-out."""

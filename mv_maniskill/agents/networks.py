@@ -325,9 +325,10 @@ class QNetwork(nn.Module):
         return State(emb, weight, gripper.float())
 
     @torch.no_grad()
-    def estimate_frames(self, rgb: Tensor, chunk: int = 256) -> Tensor:
+    def estimate_frames(self, rgb: Tensor, depth: Tensor | None = None, chunk: int = 256) -> Tensor:
         """The state read-out's estimates (N, D), in eval mode and with every view, of N frames of
-        images (N, V, H, W, 3) uint8, ``chunk`` frames at a time."""
+        images (N, V, H, W, 3) uint8 (and their depth (N, V, H, W, 1), for an encoder that reads
+        it), ``chunk`` frames at a time."""
         if not hasattr(self.encoder, "estimate"):
             raise ValueError(f"{type(self.encoder).__name__} has no state read-out to estimate with")
         was_training = self.encoder.training
@@ -336,7 +337,8 @@ class QNetwork(nn.Module):
             out = []
             for i in range(0, len(rgb), chunk):
                 with autocast(self.tower_precision, rgb.device):
-                    out.append(self.encoder.estimate(rgb[i : i + chunk]).float())
+                    d = None if depth is None else depth[i : i + chunk]
+                    out.append(self.encoder.estimate(rgb[i : i + chunk], None, d).float())
             return torch.cat(out) if out else torch.zeros(0, self.encoder.estimate_size, device=rgb.device)
         finally:
             self.encoder.train(was_training)

@@ -166,7 +166,8 @@ class StatePretrainer:
     a label a convolutional tower can learn locally, where the 3-D state needs every view's geometry.
     Points outside an image are left out of its loss. ``head``: the read-out to train (a state
     read-out encoder's own), else a fresh one. ``total_steps``: anneal the learning rate along a
-    cosine to 2 % of ``lr`` over that many steps (constant when None).
+    cosine to 2 % of ``lr`` over that many steps (constant when None). ``depth``: per episode
+    (T+1, V, H, W, 1) uint16, for an encoder that reads depth (``sv_rgbd``), shifted with its RGB.
     """
 
     def __init__(
@@ -184,6 +185,7 @@ class StatePretrainer:
         keypoint_weight: float = 1.0,
         head: StateHead | None = None,
         total_steps: int | None = None,
+        depth: Sequence[np.ndarray] | None = None,
     ):
         if len(frames) != len(states) or not frames:
             raise ValueError(
@@ -200,6 +202,11 @@ class StatePretrainer:
         )
         self.device = next(encoder.parameters()).device
         self.images = torch.from_numpy(np.concatenate(frames)).to(self.device)
+        self.depth = None
+        if depth is not None:
+            if [len(d) for d in depth] != [len(f) for f in frames]:
+                raise ValueError("pretraining needs one depth array per image episode, frame for frame")
+            self.depth = torch.from_numpy(np.concatenate(depth)).to(self.device)
         self.target = torch.from_numpy(np.concatenate(states).astype(np.float32) * STATE_SCALE).to(
             self.device
         )
@@ -251,12 +258,14 @@ class StatePretrainer:
             torch.randint(len(self.train_rows), (self.batch_size,), generator=self.generator)
         ]
         idx = torch.from_numpy(rows)
-        (x,), shift = shift_with_offsets([self.images[idx]], self.augment_pad, self.generator)
+        images = [self.images[idx]] + ([] if self.depth is None else [self.depth[idx]])
+        shifted, shift = shift_with_offsets(images, self.augment_pad, self.generator)
+        x, d = shifted[0], (shifted[1] if self.depth is not None else None)
         with autocast(self.precision, self.device):
             if self.keypoints is None and not self.head.per_view:
-                emb, w = self.encoder(x, None)
+                emb, w = self.encoder(x, d)
             else:
-                views = self.encoder.view_embeddings(x)
+                views = self.encoder.view_embeddings(x, d)
                 emb, w = (views, self.view_mask(views)) if self.head.per_view else self.pool(views)
         err = self.residual(self.head(emb, w), self.target[idx])
         loss = torch.nn.functional.huber_loss(err, torch.zeros_like(err), delta=HUBER_DELTA, reduction="sum")
@@ -282,6 +291,9 @@ class StatePretrainer:
         self.encoder.eval()
         self.steps += 1
         return float(loss.detach())
+
+    def depth_rows(self, rows: Tensor) -> Tensor | None:
+        return None if self.depth is None else self.depth[rows]
 
     @staticmethod
     def residual(pred: Tensor, target: Tensor) -> Tensor:
@@ -310,7 +322,7 @@ class StatePretrainer:
         for k in range(0, len(rows), 256):
             r = torch.from_numpy(rows[k : k + 256])
             with autocast(self.precision, self.device):
-                views = self.encoder.view_embeddings(self.images[r])
+                views = self.encoder.view_embeddings(self.images[r], self.depth_rows(r))
             pred.append(self.keypoint_head(views))
         target = self.keypoints[torch.from_numpy(rows)]
         px = (torch.cat(pred) - target).norm(dim=-1) * (self.images.shape[3] / KEYPOINT_SCALE)
@@ -327,10 +339,10 @@ class StatePretrainer:
             r = torch.from_numpy(rows[k : k + 256])
             with autocast(self.precision, self.device):
                 if self.head.per_view:
-                    emb = self.encoder.view_embeddings(self.images[r])
+                    emb = self.encoder.view_embeddings(self.images[r], self.depth_rows(r))
                     w = self.view_mask(emb)
                 else:
-                    emb, w = self.encoder(self.images[r], None)
+                    emb, w = self.encoder(self.images[r], self.depth_rows(r))
             pred.append(self.head(emb, w))
         return (
             self.residual(torch.cat(pred), self.target[torch.from_numpy(rows)]).flatten(0, -2) / STATE_SCALE

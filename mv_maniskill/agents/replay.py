@@ -121,12 +121,13 @@ class EpisodeReplay:
         self.estimator: Callable[[np.ndarray], np.ndarray] | None = None
         check_memory(capacity * self.episode_bytes(), f"a replay of {capacity} online episodes")
 
-    def cache_estimates(self, estimator: Callable[[np.ndarray], np.ndarray]) -> None:
+    def cache_estimates(self, estimator: Callable[[np.ndarray, np.ndarray | None], np.ndarray]) -> None:
         """Replace the images of every stored episode, and of every episode added later, by
-        ``estimator(rgb)``: (T+1, V, H, W, 3) uint8 -> (T+1, D) float32, a fixed function of the
-        images (a frozen state read-out). Batches then carry ``estimate`` instead of ``rgb``."""
-        if self.state_obs or self.use_depth:
-            raise ValueError("cached estimates replace RGB images; this replay stores state or depth")
+        ``estimator(rgb, depth)``: (T+1, V, H, W, 3) uint8 and (T+1, V, H, W, 1) uint16 or None ->
+        (T+1, D) float32, a fixed function of the images (a frozen state read-out). Batches then
+        carry ``estimate`` instead of ``rgb`` (and ``depth``)."""
+        if self.state_obs:
+            raise ValueError("cached estimates replace images; this replay stores state observations")
         self.estimator = estimator
         for ep in self.episodes:
             self._estimate(ep)
@@ -134,13 +135,14 @@ class EpisodeReplay:
     def _estimate(self, ep: dict[str, np.ndarray]) -> None:
         if self.estimator is None or "estimate" in ep:
             return
-        est = np.asarray(self.estimator(ep["rgb"]), np.float32)
+        est = np.asarray(self.estimator(ep["rgb"], ep.get("depth")), np.float32)
         if est.ndim != 2 or len(est) != len(ep["rgb"]):
             raise ValueError(
                 f"the estimator gave shape {est.shape} for {len(ep['rgb'])} frames; want (frames, D)"
             )
         ep["estimate"] = est
         del ep["rgb"]
+        ep.pop("depth", None)
 
     def episode_bytes(self, steps: int | None = None) -> int:
         """Upper bound of the memory one stored episode of ``steps`` steps takes."""

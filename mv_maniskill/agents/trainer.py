@@ -238,6 +238,13 @@ class TrainConfig:
             raise UsageError(
                 f"demo_dir: {self.demo_dir} is not an episode folder (no meta.json); make one with mv-collect"
             )
+        if self.demo_dir is not None and self.uses_depth:
+            mode = EpisodeDir(self.demo_dir).meta.get("obs_mode")
+            if mode != "rgb+depth":
+                raise UsageError(
+                    f"demo_dir: {self.demo_dir} holds {mode!r} episodes; {self.encoder} reads depth, so its "
+                    "demonstrations need it too (mv-collect without --no-depth)"
+                )
         if self.pretrain_updates < 0:
             raise UsageError(f"pretrain_updates must be at least 0, got {self.pretrain_updates}")
         if self.pretrain_updates > 0:
@@ -245,8 +252,6 @@ class TrainConfig:
                 raise UsageError(
                     "pretrain_updates trains an image encoder on a simulated task's state labels"
                 )
-            if self.uses_depth:
-                raise UsageError(f"pretrain_updates feeds RGB only; {self.encoder} needs depth as well")
             if self.demo_dir is None or self.pretrain_state_dir is None:
                 raise UsageError(
                     "pretrain_updates needs --demo-dir (images) and --pretrain-state-dir (the same episodes "
@@ -721,6 +726,7 @@ class Trainer:
             [ep["rgb"] for ep in self.replay.demos],
             states,
             cfg.pretrain_updates,
+            depth=[ep["depth"] for ep in self.replay.demos] if cfg.uses_depth else None,
             augment_pad=cfg.learner.augment_pad,
             precision=self.learner.precision,
             seed=cfg.seed,
