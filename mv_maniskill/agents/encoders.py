@@ -297,6 +297,8 @@ class StateHead(nn.Module):
 
     SCALE = STATE_SCALE
     per_view = False
+    per_view_estimates = False
+    """Gives one estimate per view (B, V, D) instead of one (B, D) (see :class:`PerViewStateHead`)."""
     """Reads the fused embedding (B, H, E) with its head weights; see :class:`ViewMLPStateHead`."""
 
     def __init__(self, embed_dim: int, state_dim: int, mean: Tensor | None = None):
@@ -312,6 +314,17 @@ class StateHead(nn.Module):
         w = weight.float()
         pooled = (embedding.float() * w[..., None]).sum(1) / w.sum(1, keepdim=True)
         return self.linear(torch.relu(pooled)) + self.mean
+
+
+def readout_mlp(in_features: int, hidden: int, state_dim: int) -> nn.Sequential:
+    """The 2-hidden-layer MLP of the non-linear read-outs (in -> hidden -> hidden -> state)."""
+    return nn.Sequential(
+        nn.Linear(in_features, hidden),
+        nn.ReLU(),
+        nn.Linear(hidden, hidden),
+        nn.ReLU(),
+        nn.Linear(hidden, state_dim),
+    )
 
 
 class ViewMLPStateHead(StateHead):
@@ -333,13 +346,7 @@ class ViewMLPStateHead(StateHead):
     ):
         nn.Module.__init__(self)
         self.num_views = num_views
-        self.net = nn.Sequential(
-            nn.Linear(num_views * (embed_dim + 1), hidden),
-            nn.ReLU(),
-            nn.Linear(hidden, hidden),
-            nn.ReLU(),
-            nn.Linear(hidden, state_dim),
-        )
+        self.net = readout_mlp(num_views * (embed_dim + 1), hidden, state_dim)
         self.register_buffer("mean", torch.zeros(state_dim) if mean is None else mean.float().clone())
 
     def forward(self, views: Tensor, mask: Tensor) -> Tensor:
@@ -365,16 +372,7 @@ class PerViewStateHead(StateHead):
     ):
         nn.Module.__init__(self)
         self.num_views = num_views
-        self.nets = nn.ModuleList(
-            nn.Sequential(
-                nn.Linear(embed_dim, hidden),
-                nn.ReLU(),
-                nn.Linear(hidden, hidden),
-                nn.ReLU(),
-                nn.Linear(hidden, state_dim),
-            )
-            for _ in range(num_views)
-        )
+        self.nets = nn.ModuleList(readout_mlp(embed_dim, hidden, state_dim) for _ in range(num_views))
         self.register_buffer("mean", torch.zeros(state_dim) if mean is None else mean.float().clone())
 
     def forward(self, views: Tensor, mask: Tensor) -> Tensor:
@@ -428,7 +426,7 @@ class StateReadoutEncoder(nn.Module):
         self.readout = (
             READOUT_HEADS[head](e, state_dim, v) if READOUT_HEADS[head].per_view else StateHead(e, state_dim)
         )
-        self.per_view_estimates = getattr(self.readout, "per_view_estimates", False)
+        self.per_view_estimates = self.readout.per_view_estimates
         self.num_heads = v if self.per_view_estimates else 1
         self.mlp = (
             nn.ModuleList(self.state_mlp(state_dim, e) for _ in range(v))

@@ -215,6 +215,11 @@ class TrainConfig:
     def uses_depth(self) -> bool:
         return self.encoder in ENCODERS and ENCODERS[self.encoder].uses_depth
 
+    @property
+    def q_per_view(self) -> bool:
+        """The encoder keeps one Q-network per view (``mv_qagg``)."""
+        return self.encoder in ENCODERS and ENCODERS[self.encoder].q_per_view
+
     def validate(self) -> None:
         """Raise ``UsageError`` naming the first bad setting."""
         try:
@@ -282,7 +287,7 @@ class TrainConfig:
             raise UsageError(
                 f"unknown readout head {self.readout_head!r}; valid heads are {', '.join(READOUT_HEADS)}"
             )
-        if self.state_readout and (self.encoder == "mv_qagg") != (self.readout_head == "per_view"):
+        if self.state_readout and self.q_per_view != (self.readout_head == "per_view"):
             raise UsageError(
                 "mv_qagg keeps one Q-network per view: its state read-out is --readout-head per_view, "
                 f"which is its alone (got --encoder {self.encoder} --readout-head {self.readout_head})"
