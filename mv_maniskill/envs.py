@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
 
@@ -64,8 +65,26 @@ def make_env(task: str, *, single_thread: bool = False, **env_kwargs: Any) -> gy
     return CPUGymWrapper(PaperObservationWrapper(sync_time_limit(env)))
 
 
-def make_vec_env(task: str, num_envs: int, backend: str = "cpu", **env_kwargs: Any):
-    """``num_envs`` copies of ``task``: worker processes on CPU, or one batched GPU simulation."""
+def _make_wrapped(task: str, wrappers: Sequence[Callable[[gym.Env], gym.Env]], **env_kwargs: Any) -> gym.Env:
+    env = make_env(task, single_thread=True, **env_kwargs)
+    for wrap in wrappers:
+        env = wrap(env)
+    return env
+
+
+def make_vec_env(
+    task: str,
+    num_envs: int,
+    backend: str = "cpu",
+    *,
+    wrappers: Sequence[Callable[[gym.Env], gym.Env]] = (),
+    autoreset_mode: gym.vector.AutoresetMode = gym.vector.AutoresetMode.NEXT_STEP,
+    **env_kwargs: Any,
+):
+    """``num_envs`` copies of ``task``: worker processes on CPU, or one batched GPU simulation.
+    ``wrappers`` (CPU only) wrap each worker's env, innermost first (as ``gymnasium.make_vec``'s);
+    ``autoreset_mode`` is the CPU vector env's (``DISABLED``: the caller resets finished envs itself,
+    with ``options={"reset_mask": ...}``)."""
     check_task(task, simulated=False)
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; valid backends are {', '.join(BACKENDS)}")
@@ -74,8 +93,11 @@ def make_vec_env(task: str, num_envs: int, backend: str = "cpu", **env_kwargs: A
     if not is_simulated(task):
         if backend != "cpu":
             raise ValueError(f"{task} is not simulated; it has only the cpu backend")
-        return gym.vector.SyncVectorEnv([partial(gym.make, task, **env_kwargs) for _ in range(num_envs)])
+        fns = [partial(_make_wrapped, task, tuple(wrappers), **env_kwargs) for _ in range(num_envs)]
+        return gym.vector.SyncVectorEnv(fns, autoreset_mode=autoreset_mode)
     if backend == "gpu":
+        if wrappers or autoreset_mode != gym.vector.AutoresetMode.NEXT_STEP:
+            raise ValueError("wrappers and autoreset_mode are for the cpu backend's worker envs")
         if not _cuda_available():
             raise RuntimeError("backend 'gpu' needs a CUDA device and none was found; use backend 'cpu'")
         from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
@@ -88,10 +110,10 @@ def make_vec_env(task: str, num_envs: int, backend: str = "cpu", **env_kwargs: A
         )
     # lavapipe renders each camera on one thread; more threads per worker only contend for 2 cores
     os.environ.setdefault("LP_NUM_THREADS", "1")
-    fns = [partial(make_env, task, single_thread=True, **env_kwargs) for _ in range(num_envs)]
+    fns = [partial(_make_wrapped, task, tuple(wrappers), **env_kwargs) for _ in range(num_envs)]
     if num_envs == 1:
-        return gym.vector.SyncVectorEnv(fns)
-    return gym.vector.AsyncVectorEnv(fns, context="forkserver")
+        return gym.vector.SyncVectorEnv(fns, autoreset_mode=autoreset_mode)
+    return gym.vector.AsyncVectorEnv(fns, context="forkserver", autoreset_mode=autoreset_mode)
 
 
 def random_actions(rng, num: int | None = None):

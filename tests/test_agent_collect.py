@@ -226,3 +226,57 @@ def test_the_timing_loop_steps_exactly_and_resets_single_envs():
     assert a.shape == (4000, 6) and np.all(np.abs(a[:, :3]) <= 1)
     assert set(np.unique(a[:, 3:])) <= {0.0, 1.0}
     np.testing.assert_allclose(a[:, 3:].mean(0), [0.1, 0.1, 0.02], atol=0.015)
+
+
+class SeededLengthEnv(CountingEnv):
+    """A counting env whose episode length is 2 + seed % 3 and whose frames carry the seed (green)."""
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = super().reset(seed=seed, options=options)
+        self.seed_seen = -1 if seed is None else seed
+        self.length = 2 + (seed % 3 if seed is not None else 5)
+        return self._obs(), info
+
+    def _obs(self):
+        obs = super()._obs()
+        obs["rgb"][..., 1] = getattr(self, "seed_seen", 0) % 256
+        return obs
+
+
+class StillPolicy:
+    def act(self, obs):
+        n = len(obs["gripper"])
+        return np.zeros((n, 6), np.float32), np.zeros(n, np.float32)
+
+
+def test_reset_seeds_give_one_whole_episode_per_seed_and_then_stop():
+    # two envs and five seeds: lengths 2 + seed % 3 = 3, 4, 2, 3, 4; each env takes the next seed as it finishes
+    envs = gym.vector.SyncVectorEnv(
+        [lambda: SeededLengthEnv(0) for _ in range(2)], autoreset_mode=gym.vector.AutoresetMode.DISABLED
+    )
+    seeds = [10, 11, 12, 13, 14]
+    col = Collector(envs, StillPolicy(), [0, 1, 2], reset_seeds=seeds)
+    got, steps = [], 0
+    while not col.exhausted:
+        got += [ep for _, ep in col.step()]
+        steps += 1
+    assert sorted(int(ep["seed"]) for ep in got) == seeds
+    for ep in got:
+        s = int(ep["seed"])
+        np.testing.assert_array_equal(
+            ep["rgb"][:, 0, 0, 0, 0], np.arange(2 + s % 3 + 1)
+        )  # whole, from frame 0
+        assert (ep["rgb"][..., 1] == s).all()  # every frame is that seed's episode
+    # env 0: seeds 10 (3 steps), 12 (2), 14 (4) = 9 steps; env 1: 11 (4), 13 (3) = 7 steps
+    assert steps == 9 and col.transitions == 16
+    assert all(not col.step() for _ in range(3))  # exhausted: nothing more is recorded
+
+
+def test_reset_seeds_and_disabled_autoreset_go_together():
+    def vec(mode):
+        return gym.vector.SyncVectorEnv([lambda: CountingEnv(2)], autoreset_mode=mode)
+
+    with pytest.raises(ValueError, match="reset_seeds and a vector env with autoreset_mode DISABLED"):
+        Collector(vec(gym.vector.AutoresetMode.NEXT_STEP), StillPolicy(), [0], reset_seeds=[0])
+    with pytest.raises(ValueError, match="got DISABLED"):
+        Collector(vec(gym.vector.AutoresetMode.DISABLED), StillPolicy(), [0])

@@ -151,6 +151,21 @@ def test_scripted_eval_prints_a_table(capsys):
     )
     out = capsys.readouterr().out
     assert "| MVStackLarge-v1 | oracle | 3 | 100 % ± 0 (3/3) |" in out
+    # two workers: 5 episodes, each counted once (the env left without a seed records nothing)
+    scripted_eval.main(
+        [
+            "--tasks",
+            "MVStackLarge-v1",
+            "--policies",
+            "oracle",
+            "--episodes",
+            "5",
+            "--workers",
+            "2",
+            "--no-progress",
+        ]
+    )
+    assert "| MVStackLarge-v1 | oracle | 5 | 100 % ± 0 (5/5) |" in capsys.readouterr().out
     assert exit_code(scripted_eval.main, ["--tasks", "MVNope-v1", "--episodes", "3"]) == 2
 
 

@@ -85,3 +85,27 @@ def test_a_folder_from_before_fresh_scenes_is_read_but_not_extended(tmp_path, ca
     assert collect.main(argv) == 2
     assert "collect into a new folder" in capsys.readouterr().err
     assert EpisodeDir(out).indices() == [0]
+
+
+def test_collected_episode_is_the_scripted_policy_run_alone(tmp_path):
+    # mv-collect rolls out through the agent's Collector with the policy inside the env's wrapper; its
+    # episode 1 is what run_episode gives for seed 1 with a fresh env and a fresh demonstrator
+    task = "MVStackLarge-v1"
+    _collect(tmp_path / "c", 2, task)
+    env = gym.make(task, obs_mode="state", reconfiguration_freq=1)
+    try:
+        ep = run_episode(env, make_policy(task, "demo", 1, noise=DemoConfig(), seed=0), 1, record=True)
+    finally:
+        env.close()
+    assert _same(EpisodeDir(tmp_path / "c").read(1), ep.to_arrays())
+
+
+def test_scripted_wrapper_takes_a_one_env_policy():
+    from mv_maniskill.scripted.vector import ScriptedPolicyWrapper
+
+    env = gym.make("MVStackLarge-v1", obs_mode="state")
+    try:
+        with pytest.raises(ValueError, match="a policy for one env, got one for 2"):
+            ScriptedPolicyWrapper(env, make_policy("MVStackLarge-v1", num_envs=2))
+    finally:
+        env.close()

@@ -16,7 +16,7 @@ Torch tensors (ManiSkill's GPU vector env) are converted to numpy on arrival.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,10 +53,7 @@ class ExplorationConfig:
 
 def autoreset_mode(envs: gym.vector.VectorEnv) -> gym.vector.AutoresetMode:
     mode = envs.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)
-    mode = mode if isinstance(mode, gym.vector.AutoresetMode) else gym.vector.AutoresetMode(mode)
-    if mode == gym.vector.AutoresetMode.DISABLED:
-        raise ValueError("collection needs an autoresetting vector env (NEXT_STEP or SAME_STEP)")
-    return mode
+    return mode if isinstance(mode, gym.vector.AutoresetMode) else gym.vector.AutoresetMode(mode)
 
 
 def to_numpy(x: Any) -> np.ndarray:
@@ -178,8 +175,16 @@ def _final_obs(info: dict[str, Any]) -> dict[str, np.ndarray] | Any:
 class Collector:
     """Steps a vector env with a policy and returns finished episodes in the episode-file format.
 
+    ``policy``: anything with ``act(obs) -> (actions (N, 6), values (N,))`` (:class:`QPolicy`, the
+    scripted policies' :class:`~mv_maniskill.scripted.vector.ScriptedVectorPolicy`).
     ``explore_config=None`` acts greedily. Episodes hold only the views in ``view_idx`` (and depth
     only with ``use_depth``). Partial episodes are lost if the collector is discarded.
+
+    ``reset_seeds``: episodes with exactly these reset seeds, each env taking the next one when its
+    episode ends (the vector env must have ``autoreset_mode=DISABLED``; the collector resets the
+    finished envs itself, ``options={"reset_mask": ...}``); an env with no seed left stops collecting
+    (its actions are still sent, and ignored) and :attr:`exhausted` says when all have stopped.
+    Without it the env autoresets and episodes record seed -1 (the collector does not see the seeds).
     """
 
     def __init__(
@@ -190,23 +195,48 @@ class Collector:
         use_depth: bool = False,
         explore_config: ExplorationConfig | None = None,
         seed: int = 0,
+        reset_seeds: Iterable[int] | None = None,
     ):
         self.envs, self.policy, self.view_idx, self.use_depth = envs, policy, list(view_idx), use_depth
         self.explore_config = explore_config
         self.mode = autoreset_mode(envs)
+        disabled = self.mode == gym.vector.AutoresetMode.DISABLED
+        if disabled != (reset_seeds is not None):
+            raise ValueError(
+                "reset_seeds and a vector env with autoreset_mode DISABLED go together (the collector "
+                "then resets each finished env with the next seed); without them the env must autoreset "
+                f"(NEXT_STEP or SAME_STEP), got {self.mode.name}"
+            )
         self.rng = np.random.default_rng(seed)
         self.seed = seed
-        obs, _ = envs.reset(seed=seed)
-        self.obs = select_views(obs, self.view_idx, use_depth)
         n = envs.num_envs
-        self.buffers = [_EpisodeBuffer(_index(self.obs, i)) for i in range(n)]
         self.pending_reset = np.zeros(n, bool)
         self.transitions = 0
         self.last_q = np.zeros(n, np.float32)
+        # the reset seed of each env's current episode (-1: begun by an autoreset); active: still collecting
+        self.episode_seeds = np.full(n, -1, np.int64)
+        self.active = np.ones(n, bool)
+        self.reset_seeds = None if reset_seeds is None else iter(reset_seeds)
+        if self.reset_seeds is None:
+            obs, _ = envs.reset(seed=seed)
+        else:
+            seeds = [next(self.reset_seeds, None) for _ in range(n)]
+            self.active = np.array([s is not None for s in seeds])
+            self.episode_seeds[self.active] = [s for s in seeds if s is not None]
+            obs, _ = envs.reset(seed=seeds)
+        self.obs = select_views(obs, self.view_idx, use_depth)
+        self.buffers = [_EpisodeBuffer(_index(self.obs, i)) for i in range(n)]
+
+    @property
+    def exhausted(self) -> bool:
+        """With ``reset_seeds``: every seed's episode is finished (no env is collecting any more)."""
+        return not self.active.any()
 
     def restart(self, seed: int) -> int:
         """Reset every env with ``seed`` (after something else, an evaluation, stepped them) and start
         fresh episodes; returns how many transitions of the unfinished episodes were dropped."""
+        if self.reset_seeds is not None:
+            raise ValueError("restart is for autoresetting envs; a collector with reset_seeds resets its own")
         dropped = sum(len(b.actions) for b in self.buffers)
         obs, _ = self.envs.reset(seed=seed)
         self.obs = select_views(obs, self.view_idx, self.use_depth)
@@ -217,11 +247,15 @@ class Collector:
     def state_dict(self) -> dict[str, Any]:
         """The exploration RNG and the acting policy's CEM generator (what a resumed run must restore
         to act as an uninterrupted one would from the next reset on)."""
-        return {"rng": self.rng.bit_generator.state, "policy_generator": self.policy.generator.get_state()}
+        state: dict[str, Any] = {"rng": self.rng.bit_generator.state}
+        if hasattr(self.policy, "generator"):
+            state["policy_generator"] = self.policy.generator.get_state()
+        return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.rng.bit_generator.state = state["rng"]
-        self.policy.generator.set_state(state["policy_generator"])
+        if "policy_generator" in state:
+            self.policy.generator.set_state(state["policy_generator"])
 
     def _final_frames(self, final: Any):
         """``i -> env i's final observation`` (the agent's views) from a step's final observations:
@@ -250,13 +284,15 @@ class Collector:
             to_numpy(trunc).reshape(-1),
         )
         finished = []
-        done_any = bool((term | trunc).any())
+        done_any = bool(((term | trunc) & self.active).any())
         same_step = self.mode == gym.vector.AutoresetMode.SAME_STEP
         step_info = _numpy_info(info) if done_any else {}
         if done_any and same_step:
             final_frame = self._final_frames(_final_obs(info))
             final_info = _numpy_info(info.get("final_info", {}))
         for i in range(self.envs.num_envs):
+            if not self.active[i]:
+                continue
             if self.pending_reset[i]:
                 self.buffers[i] = _EpisodeBuffer(_index(obs, i))
                 self.pending_reset[i] = False
@@ -271,13 +307,33 @@ class Collector:
             self.buffers[i].add(actions[i], last, reward[i], term[i], trunc[i])
             self.transitions += 1
             if done:
-                finished.append((i, self.buffers[i].episode(success, -1)))
+                finished.append((i, self.buffers[i].episode(success, int(self.episode_seeds[i]))))
                 if same_step:
                     self.buffers[i] = _EpisodeBuffer(_index(obs, i))
-                else:
+                elif self.reset_seeds is None:
                     self.pending_reset[i] = True
+        if self.reset_seeds is not None and finished:
+            obs = self._reset_finished([i for i, _ in finished], obs)
         self.obs = obs
         return finished
+
+    def _reset_finished(self, ended: list[int], obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Reset the envs in ``ended`` with the next seeds; those left without one stop collecting (they
+        are reset unseeded all the same: a vector env without autoreset refuses to step an ended env).
+        Returns the batch's observation with theirs replaced by the new episodes' first."""
+        assert self.reset_seeds is not None
+        seeds: list[int | None] = [None] * self.envs.num_envs
+        mask = np.zeros(self.envs.num_envs, bool)
+        mask[ended] = True
+        for i in ended:
+            seeds[i] = next(self.reset_seeds, None)
+            self.active[i] = seeds[i] is not None
+            self.episode_seeds[i] = -1 if seeds[i] is None else seeds[i]
+        new, _ = self.envs.reset(seed=seeds, options={"reset_mask": mask})
+        new = select_views(new, self.view_idx, self.use_depth)
+        for i in ended:
+            self.buffers[i] = _EpisodeBuffer(_index(new, i))
+        return new
 
 
 def evaluate(

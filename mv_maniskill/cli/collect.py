@@ -4,8 +4,10 @@ Every episode is one ``episode_XXXXXX.npz`` in the :mod:`mv_maniskill.data` form
 gripper state, actions, rewards, done flags, success), written atomically. Episode ``i`` resets the
 task with seed ``seed + i`` and seeds the demonstrator's errors with it too, so a collection that is
 stopped and started again, or extended with a larger ``--episodes``, holds exactly what one
-uninterrupted run would. A folder written with other settings is refused. ``--workers N`` records
-the episodes in N processes (one env each), the same episodes as one process would write.
+uninterrupted run would. A folder written with other settings is refused. The episodes are rolled
+out by the agent's :class:`~mv_maniskill.agents.collect.Collector` on a vector env whose envs each
+hold the scripted policy (:mod:`mv_maniskill.scripted.vector`); ``--workers N`` makes that N worker
+processes (Gymnasium's ``AsyncVectorEnv``), the same episodes as one process would write.
 
 Example::
 
@@ -106,8 +108,11 @@ def collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None =
     from tqdm import tqdm
 
     import mv_maniskill  # noqa: F401  (registers the tasks)
+    from mv_maniskill.agents.collect import Collector
     from mv_maniskill.data import EpisodeDir
+    from mv_maniskill.envs import make_vec_env
     from mv_maniskill.scripted import make_policy
+    from mv_maniskill.scripted.vector import ScriptedVectorPolicy, scripted_wrapper
 
     validate(cfg)
     policy = make_policy(cfg.task, cfg.policy, 1, noise=cfg.noise, seed=cfg.seed)
@@ -130,98 +135,50 @@ def collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None =
         return summary
     bar = tqdm(total=cfg.episodes, initial=cfg.episodes - len(todo), disable=not cfg.progress, unit="ep")
 
-    def done(i: int, success: bool, arrays: dict | None) -> None:
+    def done(i: int, success: bool, arrays: dict) -> None:
         if on_episode is not None:
-            on_episode(i, arrays if arrays is not None else folder.read(i))
+            on_episode(i, arrays)
         summary["written"] += 1
         summary["successes"] += int(success)
         summary["held"] += 1
         bar.update(1)
         bar.set_postfix(success=f"{summary['successes']}/{summary['written']}")
 
+    envs = make_vec_env(
+        cfg.task,
+        min(cfg.workers, len(todo)),
+        wrappers=[scripted_wrapper(policy)],
+        autoreset_mode=gym.vector.AutoresetMode.DISABLED,
+        **env_kwargs(cfg),
+    )
     try:
-        workers = min(cfg.workers, len(todo))
-        if workers == 1:
-            recorder = _Recorder(cfg)
-            try:
-                for i in todo:
-                    done(i, *recorder.record(i, return_arrays=True))
-            finally:
-                recorder.close()
-        else:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor
-
-            ctx = mp.get_context("forkserver")
-            pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_start_worker, initargs=(cfg,))
-            try:
-                for i, success in pool.map(_worker_record, todo):
-                    done(i, success, None)
-            finally:  # on an interrupt, episodes not started are dropped (the finished ones are on disk)
-                pool.shutdown(wait=True, cancel_futures=True)
-    finally:
+        # episode i is reset with seed + i, each worker taking the next missing one as it finishes
+        collector = Collector(
+            envs,
+            ScriptedVectorPolicy(envs),
+            range(len(cfg.cameras)),
+            use_depth=cfg.depth,
+            reset_seeds=[cfg.seed + i for i in todo],
+        )
+        while not collector.exhausted:
+            for _, arrays in collector.step():
+                i = int(arrays["seed"]) - cfg.seed
+                folder.write(i, arrays)
+                done(i, bool(arrays["success"]), arrays)
+    finally:  # on an interrupt the unfinished episodes are dropped (the finished ones are on disk)
+        envs.close()
         bar.close()
     return summary
 
 
-class _Recorder:
-    """One env and one scripted policy writing episodes of ``cfg`` into ``cfg.out``."""
-
-    def __init__(self, cfg: CollectConfig):
-        import gymnasium as gym
-
-        import mv_maniskill  # noqa: F401  (registers the tasks in worker processes)
-        from mv_maniskill.data import EpisodeDir
-        from mv_maniskill.scripted import make_policy
-
-        self.cfg = cfg
-        self.policy = make_policy(cfg.task, cfg.policy, 1, noise=cfg.noise, seed=cfg.seed)
-        self.folder = EpisodeDir(cfg.out)
-        # a fresh PhysX scene every episode: a reset restores every pose, velocity and drive target, yet
-        # the solver keeps history from earlier contacts (impulses differed at the first grasp sub-step
-        # with all readable state equal), so without it an episode depended on the episodes before it in
-        # the process and an extended folder differed from an uninterrupted one (665 of 2,000 episodes).
-        # It costs 0.08 -> 0.22 s per state episode, 0.7 -> 1.4 s with 64 px RGB-D (measured under load).
-        self.env = itf.PaperObservationWrapper(
-            gym.make(
-                cfg.task,
-                obs_mode=cfg.obs_mode,
-                cameras=cfg.cameras,
-                resolution=cfg.resolution,
-                reconfiguration_freq=1,
-            )
-        )
-
-    def record(self, i: int, return_arrays: bool = False) -> tuple[bool, dict | None]:
-        """Write episode ``i`` (reset seed ``seed + i``); returns its success (and arrays if asked)."""
-        from mv_maniskill.scripted import run_episode
-
-        ep = run_episode(self.env, self.policy, self.cfg.seed + i, record=True)
-        arrays = ep.to_arrays()
-        self.folder.write(i, arrays)
-        return bool(ep.success), (arrays if return_arrays else None)
-
-    def close(self) -> None:
-        self.env.close()
-
-
-_WORKER: _Recorder | None = None
-
-
-def _start_worker(cfg: CollectConfig) -> None:
-    import os
-
-    import torch
-
-    os.environ.setdefault("LP_NUM_THREADS", "1")
-    torch.set_num_threads(1)
-    global _WORKER
-    _WORKER = _Recorder(cfg)
-
-
-def _worker_record(i: int) -> tuple[int, bool]:
-    assert _WORKER is not None
-    return i, _WORKER.record(i)[0]
+def env_kwargs(cfg: CollectConfig) -> dict:
+    """The env settings of a collection: a fresh PhysX scene every episode (``reconfiguration_freq=1``).
+    A reset restores every pose, velocity and drive target, yet the solver keeps history from earlier
+    contacts (impulses differed at the first grasp sub-step with all readable state equal), so without
+    it an episode depended on the episodes before it in the process and an extended folder differed
+    from an uninterrupted one (665 of 2,000 episodes). It costs 0.08 -> 0.22 s per state episode,
+    0.7 -> 1.4 s with 64 px RGB-D (measured under load)."""
+    return dict(obs_mode=cfg.obs_mode, cameras=cfg.cameras, resolution=cfg.resolution, reconfiguration_freq=1)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,7 +1,8 @@
 """``mv-scripted-eval``: success rate of the scripted policies over seeded episodes (no images).
 
 Episode ``i`` of every task and policy resets with seed ``seed + i`` (the same seeds as
-``mv-collect``), in ``obs_mode="state"``. Prints one table row per task and policy.
+``mv-collect``), in ``obs_mode="state"``, rolled out by the agent's collector with the policy beside
+each env (:mod:`mv_maniskill.scripted.vector`). Prints one table row per task and policy.
 
 Example::
 
@@ -36,6 +37,9 @@ class ScriptedEvalConfig:
     """The demonstrator's errors (for the demo policy)."""
     progress: bool = True
     """Show a progress bar per task and policy."""
+    workers: int = 1
+    """Env worker processes rolling out episodes side by side (each episode depends on its seed and on
+    the episodes its env ran before it: PhysX keeps contact history through a plain reset)."""
 
 
 def evaluate(cfg: ScriptedEvalConfig) -> list[dict]:
@@ -44,37 +48,49 @@ def evaluate(cfg: ScriptedEvalConfig) -> list[dict]:
     from tqdm import tqdm
 
     import mv_maniskill  # noqa: F401  (registers the tasks)
-    from mv_maniskill.scripted import make_policy, run_episode
+    from mv_maniskill.agents.collect import Collector
+    from mv_maniskill.envs import make_vec_env
+    from mv_maniskill.scripted import make_policy
+    from mv_maniskill.scripted.vector import ScriptedVectorPolicy, scripted_wrapper
 
     rows = []
     for task in cfg.tasks:
-        env = gym.make(task, obs_mode="state")
-        try:
-            for kind in cfg.policies:
-                policy = make_policy(task, kind, 1, noise=cfg.noise, seed=cfg.seed)
-                t0, wins, steps = time.perf_counter(), 0, 0
-                for i in tqdm(
-                    range(cfg.episodes), desc=f"{task} {kind}", disable=not cfg.progress, leave=False
-                ):
-                    ep = run_episode(env, policy, cfg.seed + i)
-                    wins += int(ep.success)
-                    steps += len(ep)
-                n = max(cfg.episodes, 1)
-                rate = wins / n
-                rows.append(
-                    dict(
-                        task=task,
-                        policy=kind,
-                        episodes=cfg.episodes,
-                        successes=wins,
-                        success_rate=rate,
-                        stderr=math.sqrt(rate * (1 - rate) / n),
-                        mean_steps=steps / n,
-                        wall_s=time.perf_counter() - t0,
-                    )
+        for kind in cfg.policies:
+            policy = make_policy(task, kind, 1, noise=cfg.noise, seed=cfg.seed)
+            t0, wins, steps = time.perf_counter(), 0, 0
+            envs = make_vec_env(
+                task,
+                min(cfg.workers, cfg.episodes),
+                wrappers=[scripted_wrapper(policy)],
+                autoreset_mode=gym.vector.AutoresetMode.DISABLED,
+                obs_mode="state",
+            )
+            bar = tqdm(total=cfg.episodes, desc=f"{task} {kind}", disable=not cfg.progress, leave=False)
+            try:
+                seeds = range(cfg.seed, cfg.seed + cfg.episodes)
+                col = Collector(envs, ScriptedVectorPolicy(envs), [], reset_seeds=seeds)
+                while not col.exhausted:
+                    for _, ep in col.step():
+                        wins += int(ep["success"])
+                        steps += len(ep["action"])
+                        bar.update(1)
+            finally:
+                bar.close()
+                envs.close()
+            n = max(cfg.episodes, 1)
+            rate = wins / n
+            rows.append(
+                dict(
+                    task=task,
+                    policy=kind,
+                    episodes=cfg.episodes,
+                    successes=wins,
+                    success_rate=rate,
+                    stderr=math.sqrt(rate * (1 - rate) / n),
+                    mean_steps=steps / n,
+                    wall_s=time.perf_counter() - t0,
                 )
-        finally:
-            env.close()
+            )
     return rows
 
 
@@ -106,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg.noise.check()
         if cfg.episodes < 1:
             raise ValueError(f"--episodes must be >= 1, got {cfg.episodes}")
+        if cfg.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {cfg.workers}")
         print(format_table(evaluate(cfg)))
 
     return run_cli("mv-scripted-eval", go)
