@@ -82,8 +82,8 @@ def make_vec_env(
     **env_kwargs: Any,
 ):
     """``num_envs`` copies of ``task``: worker processes on CPU, or one batched GPU simulation.
-    ``wrappers`` (CPU only) wrap each worker's env, innermost first (as ``gymnasium.make_vec``'s);
-    ``autoreset_mode`` is the CPU vector env's (``DISABLED``: the caller resets finished envs itself,
+    ``wrappers`` wrap each CPU worker's env, or the GPU-batched env inside ``ManiSkillVectorEnv``,
+    innermost first (as ``gymnasium.make_vec``'s); ``autoreset_mode`` is the CPU vector env's (``DISABLED``: the caller resets finished envs itself,
     with ``options={"reset_mask": ...}``)."""
     check_task(task, simulated=False)
     if backend not in BACKENDS:
@@ -96,8 +96,10 @@ def make_vec_env(
         fns = [partial(_make_wrapped, task, tuple(wrappers), **env_kwargs) for _ in range(num_envs)]
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=autoreset_mode)
     if backend == "gpu":
-        if wrappers or autoreset_mode != gym.vector.AutoresetMode.NEXT_STEP:
-            raise ValueError("wrappers and autoreset_mode are for the cpu backend's worker envs")
+        if autoreset_mode != gym.vector.AutoresetMode.NEXT_STEP:
+            raise ValueError(
+                "autoreset_mode is the cpu backend's; ManiSkillVectorEnv autoresets finished envs itself"
+            )
         if not _cuda_available():
             raise RuntimeError("backend 'gpu' needs a CUDA device and none was found; use backend 'cpu'")
         from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
@@ -105,9 +107,10 @@ def make_vec_env(
         import mv_maniskill  # noqa: F401
 
         env = sync_time_limit(gym.make(task, num_envs=num_envs, sim_backend="physx_cuda", **env_kwargs))
-        return ManiSkillVectorEnv(
-            PaperObservationWrapper(env), num_envs, auto_reset=True, ignore_terminations=False
-        )
+        env = PaperObservationWrapper(env)
+        for wrap in wrappers:
+            env = wrap(env)
+        return ManiSkillVectorEnv(env, num_envs, auto_reset=True, ignore_terminations=False)
     # lavapipe renders each camera on one thread; more threads per worker only contend for 2 cores
     os.environ.setdefault("LP_NUM_THREADS", "1")
     fns = [partial(_make_wrapped, task, tuple(wrappers), **env_kwargs) for _ in range(num_envs)]

@@ -280,3 +280,32 @@ def test_reset_seeds_and_disabled_autoreset_go_together():
         Collector(vec(gym.vector.AutoresetMode.NEXT_STEP), StillPolicy(), [0], reset_seeds=[0])
     with pytest.raises(ValueError, match="got DISABLED"):
         Collector(vec(gym.vector.AutoresetMode.DISABLED), StillPolicy(), [0])
+
+
+class FlatCountingEnv(gym.Env):
+    """A flat state observation (gripper bit first, then the step index); episodes time out after 3 steps."""
+
+    observation_space = gym.spaces.Box(-10, 10, (2,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (6,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.array([0.0, 0.0], np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.array([0.0, self.t], np.float32), 0.0, False, self.t >= 3, {}
+
+
+def test_flat_state_episodes_are_whole_with_same_step_autoreset():
+    # the final observation of a flat-state env arrives as Gymnasium's object array of per-env arrays
+    envs = gym.vector.SyncVectorEnv(
+        [FlatCountingEnv for _ in range(2)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+    )
+    col = Collector(envs, StillPolicy(), [])
+    eps = [ep for _ in range(7) for _, ep in col.step()]
+    assert len(eps) == 4  # two per env (steps 3 and 6)
+    for ep in eps:
+        np.testing.assert_array_equal(ep["state"][:, 1], [0, 1, 2, 3])
+        assert ep["truncated"][-1] and int(ep["seed"]) == -1

@@ -150,7 +150,7 @@ def test_scripted_eval_prints_a_table(capsys):
         ["--tasks", "MVStackLarge-v1", "--policies", "oracle", "--episodes", "3", "--no-progress"]
     )
     out = capsys.readouterr().out
-    assert "| MVStackLarge-v1 | oracle | 3 | 100 % ± 0 (3/3) |" in out
+    assert "| MVStackLarge-v1 | oracle | 3 | 100.0 % ± 0.0 (3/3) |" in out
     # two workers: 5 episodes, each counted once (the env left without a seed records nothing)
     scripted_eval.main(
         [
@@ -165,7 +165,7 @@ def test_scripted_eval_prints_a_table(capsys):
             "--no-progress",
         ]
     )
-    assert "| MVStackLarge-v1 | oracle | 5 | 100 % ± 0 (5/5) |" in capsys.readouterr().out
+    assert "| MVStackLarge-v1 | oracle | 5 | 100.0 % ± 0.0 (5/5) |" in capsys.readouterr().out
     assert exit_code(scripted_eval.main, ["--tasks", "MVNope-v1", "--episodes", "3"]) == 2
 
 

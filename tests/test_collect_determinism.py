@@ -105,7 +105,34 @@ def test_scripted_wrapper_takes_a_one_env_policy():
 
     env = gym.make("MVStackLarge-v1", obs_mode="state")
     try:
-        with pytest.raises(ValueError, match="a policy for one env, got one for 2"):
+        with pytest.raises(ValueError, match="the env holds 1 envs but the scripted policy is for 2"):
             ScriptedPolicyWrapper(env, make_policy("MVStackLarge-v1", num_envs=2))
     finally:
         env.close()
+
+
+def test_batched_scripted_policy_restarts_with_maniskill_autoreset():
+    # the GPU path (ManiSkillVectorEnv over a batched env, policy inside it), here on one CPU env:
+    # ManiSkillVectorEnv autoresets a finished env with a partial reset (options env_idx), which must
+    # start the oracle's next episode; an oracle left in its DONE phase would terminate at once
+    from mani_skill.vector.wrappers.gymnasium import ManiSkillVectorEnv
+
+    from mv_maniskill.agents.collect import Collector
+    from mv_maniskill.envs import sync_time_limit
+    from mv_maniskill.interface import PaperObservationWrapper
+    from mv_maniskill.scripted.vector import ScriptedVectorPolicy, scripted_wrapper
+
+    task = "MVStackLarge-v1"
+    env = PaperObservationWrapper(sync_time_limit(gym.make(task, num_envs=1, obs_mode="state")))
+    env = scripted_wrapper(make_policy(task, "oracle", 1))(env)
+    envs = ManiSkillVectorEnv(env, 1, auto_reset=True, ignore_terminations=False)
+    try:
+        col = Collector(envs, ScriptedVectorPolicy(envs), [])
+        eps = []
+        while len(eps) < 3:
+            eps += [ep for _, ep in col.step()]
+    finally:
+        envs.close()
+    # the oracle solves Stacking I in about 25 steps (README: 24.6 mean over 200 seeds)
+    assert [bool(ep["success"]) for ep in eps] == [True, True, True]
+    assert all(15 <= len(ep["action"]) <= 40 for ep in eps)

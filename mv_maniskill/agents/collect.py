@@ -169,6 +169,8 @@ def _final_obs(info: dict[str, Any]) -> dict[str, np.ndarray] | Any:
     final = info["final_obs"] if "final_obs" in info else info["final_observation"]
     if isinstance(final, dict):
         return {k: to_numpy(v) for k, v in final.items()}
+    if isinstance(final, torch.Tensor):  # ManiSkill's vector env, flat state observations
+        return to_numpy(final)
     return final
 
 
@@ -260,16 +262,19 @@ class Collector:
     def _final_frames(self, final: Any):
         """``i -> env i's final observation`` (the agent's views) from a step's final observations:
         a batched dict (ManiSkill's vector env) has its views selected once for the whole batch,
-        Gymnasium's one observation per env one env at a time."""
-        if isinstance(final, dict):
+        Gymnasium's one observation per env (an object array) one env at a time."""
+        if isinstance(final, dict) or (isinstance(final, np.ndarray) and final.dtype != object):
             views = select_views(final, self.view_idx, self.use_depth)
             return lambda i: _index(views, i)
-        return lambda i: _index(
-            select_views(
-                {k: np.asarray(v)[None] for k, v in final[i].items()}, self.view_idx, self.use_depth
-            ),
-            0,
-        )
+
+        def one(i: int) -> dict[str, np.ndarray]:
+            o = final[i]
+            batch = (
+                {k: np.asarray(v)[None] for k, v in o.items()} if isinstance(o, dict) else np.asarray(o)[None]
+            )
+            return _index(select_views(batch, self.view_idx, self.use_depth), 0)
+
+        return one
 
     def step(self) -> list[tuple[int, dict[str, np.ndarray]]]:
         """One vector step; returns ``(env index, episode)`` for each episode it finished."""

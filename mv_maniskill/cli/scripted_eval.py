@@ -102,8 +102,8 @@ def format_table(rows: list[dict]) -> str:
     ]
     for r in rows:
         lines.append(
-            f"| {r['task']} | {r['policy']} | {r['episodes']} | {100 * r['success_rate']:.0f} % "
-            f"± {100 * r['stderr']:.0f} ({r['successes']}/{r['episodes']}) | {r['mean_steps']:.1f} | {r['wall_s']:.1f} |"
+            f"| {r['task']} | {r['policy']} | {r['episodes']} | {100 * r['success_rate']:.1f} % "
+            f"± {100 * r['stderr']:.1f} ({r['successes']}/{r['episodes']}) | {r['mean_steps']:.1f} | {r['wall_s']:.1f} |"
         )
     return "\n".join(lines)
 
