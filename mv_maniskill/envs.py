@@ -83,8 +83,8 @@ def make_vec_env(
 ):
     """``num_envs`` copies of ``task``: worker processes on CPU, or one batched GPU simulation.
     ``wrappers`` wrap each CPU worker's env, or the GPU-batched env inside ``ManiSkillVectorEnv``,
-    innermost first (as ``gymnasium.make_vec``'s); ``autoreset_mode`` is the CPU vector env's (``DISABLED``: the caller resets finished envs itself,
-    with ``options={"reset_mask": ...}``)."""
+    innermost first (as ``gymnasium.make_vec``'s); ``autoreset_mode`` is the CPU vector env's
+    (``DISABLED``: the caller resets finished envs itself, with ``options={"reset_mask": ...}``)."""
     check_task(task, simulated=False)
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; valid backends are {', '.join(BACKENDS)}")

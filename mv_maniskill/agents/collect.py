@@ -318,11 +318,11 @@ class Collector:
                 elif self.reset_seeds is None:
                     self.pending_reset[i] = True
         if self.reset_seeds is not None and finished:
-            obs = self._reset_finished([i for i, _ in finished], obs)
+            obs = self._reset_finished([i for i, _ in finished])
         self.obs = obs
         return finished
 
-    def _reset_finished(self, ended: list[int], obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def _reset_finished(self, ended: list[int]) -> dict[str, np.ndarray]:
         """Reset the envs in ``ended`` with the next seeds; those left without one stop collecting (they
         are reset unseeded all the same: a vector env without autoreset refuses to step an ended env).
         Returns the batch's observation with theirs replaced by the new episodes' first."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -108,11 +109,9 @@ def collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None =
     from tqdm import tqdm
 
     import mv_maniskill  # noqa: F401  (registers the tasks)
-    from mv_maniskill.agents.collect import Collector
     from mv_maniskill.data import EpisodeDir
-    from mv_maniskill.envs import make_vec_env
     from mv_maniskill.scripted import make_policy
-    from mv_maniskill.scripted.vector import ScriptedVectorPolicy, scripted_wrapper
+    from mv_maniskill.scripted.vector import scripted_episodes
 
     validate(cfg)
     policy = make_policy(cfg.task, cfg.policy, 1, noise=cfg.noise, seed=cfg.seed)
@@ -144,29 +143,23 @@ def collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None =
         bar.update(1)
         bar.set_postfix(success=f"{summary['successes']}/{summary['written']}")
 
-    envs = make_vec_env(
+    # episode i is reset with seed + i, each worker taking the next missing one as it finishes
+    episodes = scripted_episodes(
         cfg.task,
-        min(cfg.workers, len(todo)),
-        wrappers=[scripted_wrapper(policy)],
-        autoreset_mode=gym.vector.AutoresetMode.DISABLED,
+        policy,
+        [cfg.seed + i for i in todo],
+        workers=cfg.workers,
+        view_idx=range(len(cfg.cameras)),
+        use_depth=cfg.depth,
         **env_kwargs(cfg),
     )
     try:
-        # episode i is reset with seed + i, each worker taking the next missing one as it finishes
-        collector = Collector(
-            envs,
-            ScriptedVectorPolicy(envs),
-            range(len(cfg.cameras)),
-            use_depth=cfg.depth,
-            reset_seeds=[cfg.seed + i for i in todo],
-        )
-        while not collector.exhausted:
-            for _, arrays in collector.step():
+        with closing(episodes):  # on an interrupt the unfinished episodes are dropped, the envs closed
+            for arrays in episodes:
                 i = int(arrays["seed"]) - cfg.seed
                 folder.write(i, arrays)
                 done(i, bool(arrays["success"]), arrays)
-    finally:  # on an interrupt the unfinished episodes are dropped (the finished ones are on disk)
-        envs.close()
+    finally:
         bar.close()
     return summary
 

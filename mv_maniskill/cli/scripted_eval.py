@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import closing
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -44,39 +45,25 @@ class ScriptedEvalConfig:
 
 def evaluate(cfg: ScriptedEvalConfig) -> list[dict]:
     """One row per (task, policy): episodes, successes, success rate, its standard error, mean length, wall time."""
-    import gymnasium as gym
     from tqdm import tqdm
 
     import mv_maniskill  # noqa: F401  (registers the tasks)
-    from mv_maniskill.agents.collect import Collector
-    from mv_maniskill.envs import make_vec_env
     from mv_maniskill.scripted import make_policy
-    from mv_maniskill.scripted.vector import ScriptedVectorPolicy, scripted_wrapper
+    from mv_maniskill.scripted.vector import scripted_episodes
 
     rows = []
     for task in cfg.tasks:
         for kind in cfg.policies:
             policy = make_policy(task, kind, 1, noise=cfg.noise, seed=cfg.seed)
             t0, wins, steps = time.perf_counter(), 0, 0
-            envs = make_vec_env(
-                task,
-                min(cfg.workers, cfg.episodes),
-                wrappers=[scripted_wrapper(policy)],
-                autoreset_mode=gym.vector.AutoresetMode.DISABLED,
-                obs_mode="state",
-            )
+            seeds = range(cfg.seed, cfg.seed + cfg.episodes)
+            episodes = scripted_episodes(task, policy, seeds, workers=cfg.workers, obs_mode="state")
             bar = tqdm(total=cfg.episodes, desc=f"{task} {kind}", disable=not cfg.progress, leave=False)
-            try:
-                seeds = range(cfg.seed, cfg.seed + cfg.episodes)
-                col = Collector(envs, ScriptedVectorPolicy(envs), [], reset_seeds=seeds)
-                while not col.exhausted:
-                    for _, ep in col.step():
-                        wins += int(ep["success"])
-                        steps += len(ep["action"])
-                        bar.update(1)
-            finally:
-                bar.close()
-                envs.close()
+            with closing(episodes), bar:
+                for ep in episodes:
+                    wins += int(ep["success"])
+                    steps += len(ep["action"])
+                    bar.update(1)
             n = max(cfg.episodes, 1)
             rate = wins / n
             rows.append(

@@ -19,7 +19,7 @@ this way on CPU workers (episode i reset with seed + i).
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from functools import partial
 from typing import Any
 
@@ -81,3 +81,36 @@ class ScriptedVectorPolicy:
         # Gymnasium's vector envs answer one (1, 6) action per worker, ManiSkillVectorEnv the whole batch
         actions = np.concatenate(out) if isinstance(out, tuple) else np.asarray(out)
         return actions.astype(np.float32), np.zeros(len(actions), np.float32)
+
+
+def scripted_episodes(
+    task: str,
+    policy: PickPlaceOracle,
+    seeds: Iterable[int],
+    *,
+    workers: int = 1,
+    view_idx: Sequence[int] = (),
+    use_depth: bool = False,
+    **env_kwargs: Any,
+) -> Iterator[dict[str, np.ndarray]]:
+    """One episode of the one-env scripted ``policy`` per reset seed in ``seeds`` (in the order they
+    finish), rolled out by the :class:`~mv_maniskill.agents.collect.Collector` on ``workers`` CPU env
+    workers that each hold a copy of the policy; ``env_kwargs`` go to ``make_vec_env``."""
+    from ..agents.collect import Collector
+    from ..envs import make_vec_env
+
+    seeds = list(seeds)
+    envs = make_vec_env(
+        task,
+        max(1, min(workers, len(seeds))),
+        wrappers=[scripted_wrapper(policy)],
+        autoreset_mode=gym.vector.AutoresetMode.DISABLED,
+        **env_kwargs,
+    )
+    try:
+        col = Collector(envs, ScriptedVectorPolicy(envs), view_idx, use_depth=use_depth, reset_seeds=seeds)
+        while not col.exhausted:
+            for _, ep in col.step():
+                yield ep
+    finally:
+        envs.close()
