@@ -9,8 +9,8 @@
 #   4. evaluate the seeds as one ensemble (mv-eval --ensemble) on EVAL_EPISODES greedy episodes from
 #      EVAL_SEED with all three views (SUBSETS=all: every camera subset).
 # Stages 1-3 are the training job (the "training" row of stages.csv sums them); a killed job rerun with
-# the same settings skips the stages it finished and resumes a Q-learning run from its checkpoint
-# (pretraining restarts: it is not resumable mid-way). PRETRAINED_FROM=RUN skips stage 2's pretraining:
+# the same settings skips the stages it finished and resumes a run from its checkpoint (a pretraining
+# from its last report, every 2,000 steps). PRETRAINED_FROM=RUN skips stage 2's pretraining:
 # every seed, 0 included, Q-learns on that run's frozen read-out (another Q-phase on one estimator).
 # ENCODER picks the image encoder (mv_dropout by default; the single-view encoders get twice the
 # pretraining and Q-learning updates, as in the paper, unless PRETRAIN/OFFLINE are given), DEMOS_FROM=DIR
@@ -100,7 +100,6 @@ collect() {
 
 pretrain_q0() {
   if [ -n "$PRETRAINED_FROM" ]; then qlearn 0 --pretrained-from "$PRETRAINED_FROM"; return; fi
-  rm -rf "$OUT/q0"  # pretraining is not resumable mid-way
   qlearn 0 --pretrain-state-dir "$DEMO_SOURCE/demos_state" --pretrain-updates "$PRETRAIN" --pretrain-keypoints 1.0
 }
 

@@ -344,3 +344,43 @@ def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demo
     assert eval_main(["--run", str(tmp_path / "ro"), "--episodes", "1", "--num-envs", "1",
                       "--subsets", "shoulder", "--out", str(out), "--no-progress"]) == 0  # fmt: skip
     assert (out / "eval_subsets.csv").exists()
+
+
+def test_a_killed_pretraining_resumes_at_its_checkpoint_as_if_never_stopped(
+    paired_demos, tmp_path, monkeypatch
+):
+    """``mv_dropout`` with keypoints and the state read-out, 12 pretraining steps checkpointed every 4:
+    a run killed in its 10th step resumes at step 8 and ends with the weights, to the bit, of a run
+    that never stopped (the batches, the random view subsets and the cosine schedule go on where they
+    were), its metrics holding each report once."""
+    args = small_run(paired_demos, tmp_path, "whole")
+    args = [a if a != "mv_towers" else "mv_dropout" for a in args]
+    args += ["--pretrain-updates", "12", "--pretrain-report-interval", "4", "--pretrain-keypoints", "1.0"]
+    args += ["--pretrain-state-dir", str(paired_demos / "state"), "--state-readout", "--freeze-encoder"]
+    assert train_main(args) == 0
+    whole = torch.load(tmp_path / "whole" / "checkpoint.pt", weights_only=False)
+
+    step = StatePretrainer.step
+
+    def killed_at_ten(self):
+        if self.steps == 9:
+            raise KeyboardInterrupt  # as the session's end would stop it
+        return step(self)
+
+    monkeypatch.setattr(StatePretrainer, "step", killed_at_ten)
+    killed = [*args, "--run-name", "killed"]
+    assert train_main(killed) == 130  # mv-train's exit status when interrupted
+    ck = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)
+    assert ck["pretrained"] is False and ck["pretrain"]["steps"] == 8 and ck["learner"]["updates"] == 0
+    monkeypatch.setattr(StatePretrainer, "step", step)
+    assert train_main([*killed, "--resume", str(tmp_path / "killed")]) == 0
+    resumed = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)
+    assert resumed["pretrained"] is True and resumed["pretrain"] is None
+    for net in ("q", "target1", "target2"):
+        mine, ref = resumed["learner"][net], whole["learner"][net]
+        assert set(mine) == set(ref) and all(torch.equal(mine[k], ref[k]) for k in ref), net
+    rows = (tmp_path / "killed" / "metrics.csv").read_text().splitlines()
+    steps = [float(r.split(",")[3]) for r in rows if ",pretrain/steps," in r]
+    assert steps == [4, 8, 12]
+    # another pretraining cannot take over the saved one
+    assert train_main([*killed, "--pretrain-updates", "16", "--resume", str(tmp_path / "killed")]) == 2

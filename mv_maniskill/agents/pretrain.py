@@ -292,6 +292,35 @@ class StatePretrainer:
         self.steps += 1
         return float(loss.detach())
 
+    def state_dict(self) -> dict:
+        """What a resumed pretraining needs besides the encoder's weights (the caller keeps those, in
+        its Q-network): the step count, the optimiser and learning-rate schedule, the batch generator,
+        the global torch RNG (``mv_dropout``'s view subsets) and the heads a Q-network does not hold."""
+        return {
+            "steps": self.steps,
+            "optimizer": self.optimizer.state_dict(),
+            "schedule": None if self.schedule is None else self.schedule.state_dict(),
+            "generator": self.generator.get_state(),
+            "torch_rng": torch.get_rng_state(),
+            "head": self.head.state_dict(),
+            "keypoint_head": None if self.keypoint_head is None else self.keypoint_head.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Go on from :meth:`state_dict` (the encoder's weights restored by the caller): the steps
+        that follow are those an uninterrupted pretraining would have taken."""
+        if (state["keypoint_head"] is None) != (self.keypoint_head is None):
+            raise ValueError("the saved pretraining and this one differ in keypoint labels")
+        self.head.load_state_dict(state["head"])
+        if self.keypoint_head is not None:
+            self.keypoint_head.load_state_dict(state["keypoint_head"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        if self.schedule is not None and state["schedule"] is not None:
+            self.schedule.load_state_dict(state["schedule"])
+        self.generator.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        self.steps = int(state["steps"])
+
     def depth_rows(self, rows: Tensor) -> Tensor | None:
         return None if self.depth is None else self.depth[rows]
 
@@ -388,18 +417,28 @@ def pretrain_encoder(
     steps: int,
     progress: bool = False,
     report_every: int = 0,
-    on_report: Callable[[PretrainResult], None] | None = None,
+    on_report: Callable[[PretrainResult, dict], None] | None = None,
+    resume: dict | None = None,
     **kwargs,
 ) -> PretrainResult:
     """``steps`` steps of :class:`StatePretrainer` (its keyword arguments pass through), the
     learning rate annealed over them; every ``report_every`` steps (0: never) ``on_report`` gets
-    the errors so far (a long pretraining can be watched)."""
+    the errors so far and the pretrainer's :meth:`~StatePretrainer.state_dict` (a long pretraining
+    can be watched and checkpointed). ``resume``: such a state, to go on from its step."""
     from tqdm import tqdm
 
     kwargs.setdefault("total_steps", steps)
     trainer = StatePretrainer(encoder, frames, states, **kwargs)
-    for k in tqdm(range(1, steps + 1), desc="encoder pretraining", disable=not progress):
+    if resume is not None:
+        trainer.load_state_dict(resume)
+    for k in tqdm(
+        range(trainer.steps + 1, steps + 1),
+        desc="encoder pretraining",
+        initial=trainer.steps,
+        total=steps,
+        disable=not progress,
+    ):
         trainer.step()
         if on_report is not None and report_every > 0 and k % report_every == 0 and k < steps:
-            on_report(trainer.result())
+            on_report(trainer.result(), trainer.state_dict())
     return trainer.result()

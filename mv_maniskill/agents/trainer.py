@@ -139,6 +139,9 @@ class TrainConfig:
     pretrain_updates: int = 0
     """Supervised steps (batch 64, Adam 1e-3) training the image encoder to regress the state of the
     demonstration frames from their images before the offline phase; 0: none (the paper)."""
+    pretrain_report_interval: int = 2000
+    """Pretraining steps between its held-out errors in metrics.csv and a checkpoint, from which a
+    killed pretraining resumes (``--resume``) at that step, as an uninterrupted one would go on."""
     pretrained_from: Path | None = None
     """Run folder of an earlier run with pretrain_updates whose encoder (and state read-out) this run
     starts from instead of pretraining again (one pretraining, several Q-learning runs): its encoder,
@@ -252,6 +255,10 @@ class TrainConfig:
                 )
         if self.pretrain_updates < 0:
             raise UsageError(f"pretrain_updates must be at least 0, got {self.pretrain_updates}")
+        if self.pretrain_report_interval < 1:
+            raise UsageError(
+                f"pretrain_report_interval must be at least 1 step, got {self.pretrain_report_interval}"
+            )
         if self.pretrain_updates > 0:
             if self.encoder in PRIVILEGED_ENCODERS or not is_simulated(self.task):
                 raise UsageError(
@@ -494,6 +501,7 @@ class Trainer:
         self.started: float | None = None
         self.collector_state: dict[str, Any] | None = None
         self.pretrained = False
+        self.pretrain_state: dict[str, Any] | None = None  # a pretraining under way, from its checkpoint
         if ckpt is not None:
             self.restore(ckpt)
         else:
@@ -642,6 +650,7 @@ class Trainer:
         self.replay.load_state_dict(ckpt["replay"])
         self.learner.load_state_dict(ckpt["learner"])
         self.pretrained = bool(ckpt.get("pretrained", False))
+        self.pretrain_state = None if self.pretrained else ckpt.get("pretrain")
         if self.pretrained and self.cfg.freeze_encoder:
             self.freeze()
         if "collector" in ckpt:
@@ -650,15 +659,21 @@ class Trainer:
             self.collector_state = {"rng": ckpt["collect_rng"], "policy_generator": ckpt["policy_generator"]}
 
     def checkpoint(self) -> None:
+        learner = self.learner.state_dict()
+        if self.pretrain_state is not None:
+            # mid-pretraining the target networks are unused (synced to the pretrained weights when it
+            # ends): saved as the Q-network's own tensors, so the file holds one copy of the weights
+            learner["target1"] = learner["target2"] = learner["q"]
         state = {
             "config": self.cfg.to_dict(),
             "env_steps": self.env_steps,
             "episodes_written": self.episodes_written,
             "wall_s": self.wall_before + (time.time() - self.started if self.started else 0.0),
-            "learner": self.learner.state_dict(),
+            "learner": learner,
             "replay": self.replay.state_dict(),
             "collector": self.collector.state_dict(),
             "pretrained": self.pretrained,
+            "pretrain": self.pretrain_state,
         }
         self.folder.save_checkpoint(state)
         # one readable line per checkpoint (above a progress bar, if one is drawn): where a run can resume
@@ -703,7 +718,9 @@ class Trainer:
         from mv_maniskill.agents.pretrain import paired_keypoints, paired_states, pretrain_encoder
 
         cfg = self.cfg
-        t0 = time.time()
+        resume = self.pretrain_state
+        # a resumed pretraining counts the seconds it had taken before its checkpoint
+        t0 = time.time() - (resume["seconds"] if resume is not None else 0.0)
         try:
             images = EpisodeDir(cfg.demo_dir)
             states = paired_states(images, EpisodeDir(cfg.pretrain_state_dir))
@@ -726,22 +743,34 @@ class Trainer:
                 metrics["time/pretrain_s"] = seconds
             self.log.log(self.env_steps, self.learner.updates, metrics)
 
-        result = pretrain_encoder(
-            self.qnet.encoder.image_encoder if readout else self.qnet.encoder,
-            [ep["rgb"] for ep in self.replay.demos],
-            states,
-            cfg.pretrain_updates,
-            depth=[ep["depth"] for ep in self.replay.demos] if cfg.uses_depth else None,
-            augment_pad=cfg.learner.augment_pad,
-            precision=self.learner.precision,
-            seed=cfg.seed,
-            progress=cfg.progress,
-            keypoints=keypoints,
-            keypoint_weight=cfg.pretrain_keypoints,
-            head=self.qnet.encoder.readout if readout else None,
-            report_every=2000,
-            on_report=report,
-        )
+        def checkpoint(result, state: dict[str, Any]) -> None:
+            self.pretrain_state = {**state, "seconds": time.time() - t0}
+            self.checkpoint()
+            report(result)
+
+        if resume is not None:
+            tqdm.write(f"[mv-train] pretraining resumes at step {resume['steps']}", file=sys.stderr)
+        try:
+            result = pretrain_encoder(
+                self.qnet.encoder.image_encoder if readout else self.qnet.encoder,
+                [ep["rgb"] for ep in self.replay.demos],
+                states,
+                cfg.pretrain_updates,
+                depth=[ep["depth"] for ep in self.replay.demos] if cfg.uses_depth else None,
+                augment_pad=cfg.learner.augment_pad,
+                precision=self.learner.precision,
+                seed=cfg.seed,
+                progress=cfg.progress,
+                keypoints=keypoints,
+                keypoint_weight=cfg.pretrain_keypoints,
+                head=self.qnet.encoder.readout if readout else None,
+                report_every=cfg.pretrain_report_interval,
+                on_report=checkpoint,
+                resume=resume,
+            )
+        except ValueError as e:  # demonstrations, or a saved pretraining, that do not fit this run
+            raise UsageError(f"pretraining: {e}") from None
+        self.pretrain_state = None
         self.learner.sync_targets()
         if cfg.freeze_encoder:
             self.freeze()
