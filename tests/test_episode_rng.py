@@ -136,6 +136,24 @@ def test_a_cpu_env_draws_the_scene_of_its_episode_seed(task):
         env.close()
 
 
+@pytest.mark.parametrize("cameras", [("shoulder",), ("right", "shoulder")])
+def test_a_camera_subset_sees_the_scene_of_all_three_cameras(cameras):
+    """An env that renders only some cameras (sv_shoulder's, sv_rgbd's) resets seed s to the scene
+    of the three-camera env: the same bins, colours and blocks, and each of its cameras where the
+    three-camera env puts that camera (noise is drawn for every camera, rendered or not)."""
+    want = {k: v[4:5] for k, v in reference_scene("MVStackLarge-v1", SEEDS8).items()}
+    env = gym.make("MVStackLarge-v1", obs_mode="state", cameras=cameras)
+    try:
+        env.reset(seed=SEED)
+        got = _scene(env.unwrapped)
+    finally:
+        env.close()
+    want["cameras"] = want["cameras"][:, itf.camera_indices(cameras)]
+    assert got.keys() == want.keys()
+    for key in want:
+        torch.testing.assert_close(got[key], want[key].to(got[key].dtype), atol=1e-6, rtol=0, msg=key)
+
+
 def test_successive_resets_differ_and_seeds_repeat():
     env = gym.make("MVStackSmall-v1", obs_mode="state")
     u = env.unwrapped

@@ -231,9 +231,11 @@ class MVBinEnv(BaseEnv):
             # cameras: uniform noise (std camera_noise) on eye, target and up
             if not hasattr(self, "camera_params"):
                 self.camera_params = self._nominal_cameras.expand(self.num_envs, -1, -1).clone()
-            params = self._nominal_cameras[None] + sc.camera_param_noise(
-                b, len(self.cameras), self.camera_noise, gens
-            )
+            # noise is drawn for all of the task's cameras, whichever of them this env renders, so that
+            # an episode's scene (bins, blocks, demonstrator's errors: the draws that follow) is the
+            # same for every camera subset: seed i with only the shoulder view is seed i with all three
+            noise = sc.camera_param_noise(b, len(itf.CAMERAS), self.camera_noise, gens)
+            params = self._nominal_cameras[None] + noise[:, itf.camera_indices(self.cameras)]
             self.camera_params[env_idx] = params
             for k, name in enumerate(self.cameras):
                 self.camera_mounts[name].set_pose(
