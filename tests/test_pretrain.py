@@ -347,7 +347,7 @@ def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demo
 
 
 def test_a_killed_pretraining_resumes_at_its_checkpoint_as_if_never_stopped(
-    paired_demos, tmp_path, monkeypatch
+    paired_demos, tmp_path, monkeypatch, capsys
 ):
     """``mv_dropout`` with keypoints and the state read-out, 12 pretraining steps checkpointed every 4:
     a run killed in its 10th step resumes at step 8 and ends with the weights, to the bit, of a run
@@ -369,7 +369,10 @@ def test_a_killed_pretraining_resumes_at_its_checkpoint_as_if_never_stopped(
 
     monkeypatch.setattr(StatePretrainer, "step", killed_at_ten)
     killed = [*args, "--run-name", "killed"]
+    capsys.readouterr()
     assert train_main(killed) == 130  # mv-train's exit status when interrupted
+    # the one line it leaves says where to resume from
+    assert f"--resume {tmp_path / 'killed'}" in capsys.readouterr().err.splitlines()[-1]
     ck = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)
     assert ck["pretrained"] is False and ck["pretrain"]["steps"] == 8 and ck["learner"]["updates"] == 0
     monkeypatch.setattr(StatePretrainer, "step", step)

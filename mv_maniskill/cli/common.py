@@ -10,12 +10,16 @@ USER_ERRORS: tuple[type[BaseException], ...] = (ValueError, FileNotFoundError, F
 match, not enough memory); anything else is a bug and keeps its traceback."""
 
 
-def run_cli(prog: str, fn: Callable[[], object], interrupted: str = "interrupted") -> int:
-    """Run ``fn`` and return the exit code: 0, 2 for a user error (one line), 130 on Ctrl-C."""
+def run_cli(prog: str, fn: Callable[[], object], interrupted: str | Callable[[], str] = "interrupted") -> int:
+    """Run ``fn`` and return the exit code: 0, 2 for a user error (one line), 130 on Ctrl-C.
+
+    ``interrupted`` is the Ctrl-C line, or a function that writes it once ``fn`` has stopped (to name
+    what ``fn`` had made by then, such as the run folder to resume)."""
     try:
         fn()
     except KeyboardInterrupt:
-        print(f"{prog}: {interrupted}", file=sys.stderr)
+        message = interrupted() if callable(interrupted) else interrupted
+        print(f"{prog}: {message}", file=sys.stderr)
         return 130
     except USER_ERRORS as e:
         lines = str(e).strip().splitlines()

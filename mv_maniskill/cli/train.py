@@ -24,9 +24,11 @@ def main(argv: list[str] | None = None) -> int:
     from mv_maniskill.cli.common import run_cli
 
     cfg = tyro.cli(TrainConfig, args=argv)
+    made: list[Trainer] = []  # the trainer, once its run folder exists
 
     def go() -> None:
         trainer = Trainer(cfg)
+        made.append(trainer)
         try:
             last = trainer.run()
         finally:
@@ -38,7 +40,14 @@ def main(argv: list[str] | None = None) -> int:
         }
         print(json.dumps({**summary, **last}))
 
-    return run_cli("mv-train", go)
+    def interrupted() -> str:
+        if not made:
+            return "interrupted before the run folder was made"
+        return (
+            f"interrupted; resume from the last checkpoint with --resume {made[0].run_dir} (the same flags)"
+        )
+
+    return run_cli("mv-train", go, interrupted=interrupted)
 
 
 if __name__ == "__main__":
