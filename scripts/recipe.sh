@@ -22,6 +22,9 @@
 #        TASK=MVInsertion-v1 OUT=runs/recipe_ins_300 bash scripts/recipe.sh
 #        DEMOS=2000 OUT=runs/recipe_sl_2000 bash scripts/recipe.sh
 #        OFFLINE=2500 PRETRAINED_FROM=runs/recipe_sl_300/q0 OUT=runs/recipe_sl_300_u2500 bash scripts/recipe.sh
+#        SEED_BASE=5 ENCODER=mv_towers DEMOS_FROM=runs/recipe_sl_300 OUT=runs/recipe_sl_300_mv_towers_s5 bash scripts/recipe.sh
+# SEED_BASE=N (0 by default) makes another training seed of the same recipe: run qK gets --seed N+K,
+# so the pretraining (q0's) and every Q-learning seed start from other initial weights and batches.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 B=.venv/bin
@@ -33,6 +36,7 @@ case "$ENCODER" in
 esac
 PRETRAIN="${PRETRAIN:-$((16000 * UPDATES))}"
 QSEEDS="${QSEEDS:-5}"
+SEED_BASE="${SEED_BASE:-0}"
 OFFLINE="${OFFLINE:-$((5000 * UPDATES))}"
 ENCODER_ARGS=(--readout-head view_mlp)
 case "$ENCODER" in
@@ -76,7 +80,7 @@ qlearn() {  # qlearn SEED EXTRA...: one Q-learning run, resumed from its checkpo
     --offline-eval-interval 2500 --learner.n-step 3 --embed-dim 256 --learner.lr 1e-4 --head-merge concat
     --layer-norm --action-features canonical --demo-fraction 0.5 --learner.mc-bound --learner.cql-weight 1.0
     --cem.num-samples 32 --cem.num-elites 4 --cem.iterations 3 --learner.precision bfloat16
-    --replay-episodes 1000 --checkpoint-interval 1000 --cache-estimates --no-progress --seed "$seed"
+    --replay-episodes 1000 --checkpoint-interval 1000 --cache-estimates --no-progress --seed "$((SEED_BASE + seed))"
     --output-dir "$OUT" --run-name "q$seed" "$@")
   if [ -f "$run/checkpoint.pt" ]; then args+=(--resume "$run"); fi
   $B/mv-train "${args[@]}" > "$OUT/q$seed.log" 2>&1
