@@ -9,12 +9,15 @@ Built on ManiSkill's own video helpers (``tile_images``, ``put_text_on_image`` a
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 GREY = 128
+BAND_LINE = 28  # height of the text band under the views for one line of put_text_on_image's text
+BAND_PITCH = 18  # and what each further line adds
 
 
 def command_name(action: np.ndarray) -> str:
@@ -45,6 +48,20 @@ def episode_frames(
     keep = [True] * len(cameras) if keep is None else list(keep)
     actions, gripper = np.asarray(ep["action"]), np.asarray(ep["gripper"]).reshape(len(rgb), -1)[:, 0]
     outcome = "success" if bool(ep["success"]) else "failure"
+    states = ["closed" if g > 0.5 else "open" for g in gripper]
+    fields = [
+        [f"step {t}/{len(actions)}", f"gripper {states[t]}", f"next: {command_name(actions[t])}"]
+        if t < len(actions)
+        else [f"step {t}/{len(actions)}", f"gripper {states[t]}", outcome]
+        for t in range(len(rgb))
+    ]
+    width = len(cameras) * rgb.shape[3] * scale
+    # the step, gripper and command on one line where the longest of them fits the frame's width (two or
+    # more views at 4x), else one field per line (a single view); one band height for every frame, so
+    # the video keeps one size
+    one_line = max(_text_width("   ".join(f)) for f in fields) <= width
+    lines_per_frame = 1 if one_line else 3
+    band_height = BAND_LINE + BAND_PITCH * (lines_per_frame - 1)
     frames = []
     for t in range(len(rgb)):
         panels = []
@@ -57,15 +74,26 @@ def episode_frames(
                 put_text_on_image(np.ascontiguousarray(img), [name if keep[v] else f"{name} (masked)"])
             )
         frame = np.concatenate(panels, 1)
-        command = command_name(actions[t]) if t < len(actions) else outcome
-        band = np.zeros((28, frame.shape[1], 3), np.uint8)
-        text = (
-            f"step {t}/{len(actions)}   gripper {'closed' if gripper[t] > 0.5 else 'open'}   next: {command}"
-        )
-        if t == len(rgb) - 1:
-            text = f"step {t}/{len(actions)}   gripper {'closed' if gripper[t] > 0.5 else 'open'}   {outcome}"
-        frames.append(np.concatenate([frame, put_text_on_image(band, [text])], 0))
+        band = np.zeros((band_height, frame.shape[1], 3), np.uint8)
+        text = ["   ".join(fields[t])] if one_line else fields[t]
+        frames.append(np.concatenate([frame, put_text_on_image(band, text)], 0))
     return frames
+
+
+@functools.cache
+def _font():
+    import os
+
+    from mani_skill.utils.visualization import misc
+    from PIL import ImageFont
+
+    return ImageFont.truetype(os.path.join(os.path.dirname(misc.__file__), "UbuntuSansMono-Regular.ttf"), 16)
+
+
+def _text_width(line: str) -> float:
+    """Pixels from the frame's left edge to the end of ``line`` as ManiSkill's ``put_text_on_image``
+    draws it (its 10-px margin, its monospace font at 16 px)."""
+    return 10 + _font().getlength(line)
 
 
 def write_video(frames: Sequence[np.ndarray], path: str | Path, fps: int = 5) -> Path:

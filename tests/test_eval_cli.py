@@ -139,8 +139,9 @@ def test_video_decodes_to_one_frame_per_observation_with_masked_views_grey(run_d
     assert main(args + ["--video", "1", "--out", str(tmp_path)]) == 0
     (row,) = csv.DictReader((tmp_path / "eval_subsets.csv").open())
     frames = iio.imread(tmp_path / "videos" / "shoulder+right_0.mp4")
-    # one frame per observation (steps + 1); three 16-px views at 4x side by side above a 28-px text band
-    assert frames.shape == (round(float(row["mean_length"])) + 1, 64 + 28, 3 * 64, 3)
+    # one frame per observation (steps + 1); three 16-px views at 4x side by side (192 px, too narrow
+    # for the step, gripper and command on one line) above a band of three 28 + 2 x 18 px text lines
+    assert frames.shape == (round(float(row["mean_length"])) + 1, 64 + 64, 3 * 64, 3)
     left = frames[0, 40:60, 64 + 20 : 64 + 44].astype(int)  # below the panel's label
     assert abs(left.mean() - 128) < 6 and left.std() < 4  # the masked view: grey
     assert abs(frames[0, 28:64, :64].astype(int).mean() - 128) > 20  # a kept view: the (dark) synthetic image
