@@ -48,11 +48,12 @@ def episode_frames(
     keep = [True] * len(cameras) if keep is None else list(keep)
     actions, gripper = np.asarray(ep["action"]), np.asarray(ep["gripper"]).reshape(len(rgb), -1)[:, 0]
     outcome = "success" if bool(ep["success"]) else "failure"
-    states = ["closed" if g > 0.5 else "open" for g in gripper]
-    fields = [
-        [f"step {t}/{len(actions)}", f"gripper {states[t]}", f"next: {command_name(actions[t])}"]
-        if t < len(actions)
-        else [f"step {t}/{len(actions)}", f"gripper {states[t]}", outcome]
+    fields = [  # what each frame's band says; the last frame's command is the episode's outcome
+        [
+            f"step {t}/{len(actions)}",
+            f"gripper {'closed' if gripper[t] > 0.5 else 'open'}",
+            f"next: {command_name(actions[t])}" if t < len(actions) else outcome,
+        ]
         for t in range(len(rgb))
     ]
     width = len(cameras) * rgb.shape[3] * scale
@@ -60,8 +61,7 @@ def episode_frames(
     # more views at 4x), else one field per line (a single view); one band height for every frame, so
     # the video keeps one size
     one_line = max(_text_width("   ".join(f)) for f in fields) <= width
-    lines_per_frame = 1 if one_line else 3
-    band_height = BAND_LINE + BAND_PITCH * (lines_per_frame - 1)
+    band_height = BAND_LINE + BAND_PITCH * (0 if one_line else len(fields[0]) - 1)
     frames = []
     for t in range(len(rgb)):
         panels = []

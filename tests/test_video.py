@@ -30,7 +30,8 @@ def test_three_views_at_4x_keep_one_text_line():
     left = frames[0][100:200, 256 + 20 : 256 + 200].astype(int)
     assert (left == 128).all()  # the masked view: a grey panel
     cols = _text_columns(frames, 256)
-    # "step 3/3   gripper closed   success" at ManiSkill's 10-px margin, about 9 px a character
+    # the longest line, "step 2/3   gripper closed   next: terminate", from ManiSkill's 10-px margin to
+    # about x=410 (about 9 px a character): inside the 768-px frame
     assert cols.min() >= 10 and 250 < cols.max() < 3 * 256 - 60
 
 
