@@ -46,6 +46,7 @@ def success(trainer: Trainer, episodes: int = 100, view_mask=None) -> float:
     return out["eval/success"]
 
 
+@pytest.mark.heavy
 def test_mv_dropout_beats_the_single_view_ceiling(tmp_path):
     t = time.time()
     trainer = train(tmp_path, "mv_dropout", 2500)

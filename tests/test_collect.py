@@ -33,6 +33,7 @@ def run_collect(out: Path, *extra: str) -> None:
     collect.main([*SMALL, "--out", str(out), *extra])
 
 
+@pytest.mark.heavy
 def test_episode_file_loads_back_with_the_recorded_contents(tmp_path):
     written: dict[int, dict] = {}
     cfg = collect.CollectConfig(
@@ -78,6 +79,7 @@ def test_episode_file_loads_back_with_the_recorded_contents(tmp_path):
     assert meta["policy"]["kind"] == "demo" and meta["obs_mode"] == "rgb+depth"
 
 
+@pytest.mark.heavy
 def test_append_keeps_what_was_written_and_refuses_other_settings(tmp_path, capsys):
     out = tmp_path / "d"
     run_collect(out, "--episodes", "2", "--no-depth", "--cameras", "shoulder", "right")
@@ -116,6 +118,7 @@ def test_bad_input_is_one_line_on_stderr_and_exit_code_2(tmp_path, capsys, argv,
     assert not (tmp_path / "d").exists()
 
 
+@pytest.mark.heavy
 def test_interrupted_collection_keeps_finished_episodes_and_resumes(tmp_path):
     out = tmp_path / "d"
     cmd = [sys.executable, "-m", "mv_maniskill.cli.collect", *SMALL, "--out", str(out), "--episodes", "40"]

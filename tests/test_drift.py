@@ -3,6 +3,7 @@
 import csv
 
 import numpy as np
+import pytest
 
 from mv_maniskill.agents.trainer import TrainConfig, make_envs
 from mv_maniskill.framing import episode_cameras
@@ -40,6 +41,7 @@ def test_camera_noise_moves_the_cameras_in_proportion_and_bins_do_not():
     np.testing.assert_allclose(moved, c[0.04], atol=1e-6)
 
 
+@pytest.mark.heavy
 def test_mv_drift_sweeps_cells_and_reuses_them(tmp_path, capsys):
     from mv_maniskill.cli.drift import main
     from mv_maniskill.cli.train import main as train_main

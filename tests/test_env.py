@@ -34,7 +34,7 @@ def rgbd_env():
     env.close()
 
 
-@pytest.mark.parametrize("obs_mode", ["state", "rgb", "rgb+depth"])
+@pytest.mark.parametrize("obs_mode", ["state", "rgb", pytest.param("rgb+depth", marks=pytest.mark.heavy)])
 def test_make_each_obs_mode(obs_mode):
     env = make_env(TASK, obs_mode=obs_mode)
     obs, _ = env.reset(seed=0)
@@ -48,7 +48,7 @@ def test_make_each_obs_mode(obs_mode):
     env.close()
 
 
-@pytest.mark.parametrize("resolution", [64, 128])
+@pytest.mark.parametrize("resolution", [64, pytest.param(128, marks=pytest.mark.heavy)])
 def test_cameras_render_the_scene(resolution):
     env = itf.PaperObservationWrapper(gym.make(TASK, obs_mode="rgb+depth", resolution=resolution))
     obs, _ = env.reset(seed=3)

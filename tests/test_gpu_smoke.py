@@ -9,10 +9,12 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.heavy
 def test_gpu_smoke_checks_pass_on_the_cpu_backend(tmp_path):
     out = tmp_path / "smoke.json"
     cmd = [sys.executable, str(ROOT / "scripts" / "gpu_smoke.py"), "--sim", "cpu", "--num-envs", "1"]

@@ -25,7 +25,11 @@ def _close():
     return a
 
 
-@pytest.mark.parametrize("task", TASKS)
+FAST_FIRST_TASK = [TASKS[0], *(pytest.param(t, marks=pytest.mark.heavy) for t in TASKS[1:])]
+"""Every task, the first in the fast tier and the others in the full suite only (about 15 s each)."""
+
+
+@pytest.mark.parametrize("task", FAST_FIRST_TASK)
 def test_maniskill_layout_and_its_wrappers(task, tmp_path):
     raw = gym.make(task, obs_mode="rgb+depth", resolution=RES)
     obs, _ = raw.reset(seed=5)
@@ -69,7 +73,7 @@ def test_maniskill_layout_and_its_wrappers(task, tmp_path):
         np.testing.assert_array_equal(traj["obs"]["agent"]["gripper"][:, 0], [0, 1, 1, 1])
 
 
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", FAST_FIRST_TASK)
 def test_paper_observation_is_the_images_and_the_gripper_bit(task):
     raw = gym.make(task, obs_mode="rgb+depth", resolution=RES)
     layout, _ = raw.reset(seed=8)
@@ -100,6 +104,7 @@ MODES_AND_SUBSETS = [
 ]
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("task", TASKS)
 @pytest.mark.parametrize(
     ("obs_mode", "cameras"), MODES_AND_SUBSETS, ids=lambda x: "+".join(x) if isinstance(x, tuple) else x

@@ -15,9 +15,12 @@ import torch
 
 from mv_maniskill.agents.collect import Collector, QPolicy
 from mv_maniskill.agents.distributed import RayCollectors, RayUnavailable, check_address, import_ray
+from mv_maniskill.agents.run import read_checkpoint
 from mv_maniskill.agents.trainer import TrainConfig, Trainer, make_envs
 from mv_maniskill.cli.train import main as train_main
 from mv_maniskill.data import EpisodeDir, validate_episode
+
+pytestmark = pytest.mark.heavy  # a local Ray cluster: not in the fast tier
 
 ray = pytest.importorskip("ray")
 
@@ -128,7 +131,7 @@ def test_two_ray_collectors_train_and_a_killed_one_loses_no_written_episode(loca
     assert len(folder.indices()) == trainer.episodes_written > 4
     for i in folder.indices():  # every written episode whole, in the one format
         validate_episode(folder.read(i))
-    ckpt = torch.load(trainer.run_dir / "checkpoint.pt", weights_only=False)
+    ckpt = read_checkpoint(trainer.run_dir / "checkpoint.pt")
     assert len(ckpt["collector"]["collectors"]) == 2 and ckpt["episodes_written"] == trainer.episodes_written
     # the run resumes on Ray collectors from its checkpoint and goes on writing episodes after it
     more = small_cfg(tmp_path, total_env_steps=220, resume=trainer.run_dir, **ray2)
