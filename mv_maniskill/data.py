@@ -24,7 +24,9 @@ seed       ()                       int64     (reset seed of the episode; -1 whe
 
 from __future__ import annotations
 
+import fcntl
 import json
+import math
 import os
 import re
 import tempfile
@@ -98,6 +100,157 @@ def atomic_write_figure(fig, path: str | os.PathLike, dpi: int = 90) -> None:
     atomic_write_bytes(path, lambda f: f.write(buf.getvalue()))
 
 
+def first_line(e: BaseException) -> str:
+    """The first non-empty line of an exception's message (its type's name when it has none)."""
+    lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+    return f"{type(e).__name__}: {lines[0]}" if lines else type(e).__name__
+
+
+# -- one writer per folder -------------------------------------------------------------------------
+LOCK_FILE = ".lock"
+"""The file in a folder whose exclusive ``flock`` its one writer holds (it records the writer's PID)."""
+
+_HELD: dict[Path, list[int]] = {}  # resolved folder -> [file descriptor, times acquired]
+
+
+class FolderLock:
+    """The exclusive writer's lock of ``folder`` (created if missing), held until :meth:`release`
+    (or the process ends: the kernel drops a dead process's ``flock``, so a stale lock file never
+    blocks). A second process asking for it gets a ``ValueError`` naming the holder's PID and
+    changes nothing; in one process the lock is re-entrant. Taking it removes the temporary files
+    (``.*.tmp``) a killed writer left in the folder. Usable as a context manager."""
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = Path(folder)
+        self.key = self.folder.resolve()
+        self.held = False
+        if self.key in _HELD:
+            _HELD[self.key][1] += 1
+            self.held = True
+            return
+        self.folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise ValueError(
+                f"{self.folder} is in use by process {holder} (one writer per folder); "
+                "wait for it to end, or use another folder"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        _HELD[self.key] = [fd, 1]
+        self.held = True
+        remove_temporaries(self.folder)
+
+    def release(self) -> None:
+        if not self.held:
+            return
+        self.held = False
+        entry = _HELD[self.key]
+        entry[1] -= 1
+        if entry[1] == 0:
+            del _HELD[self.key]
+            os.close(entry[0])  # closing the descriptor drops the flock
+
+    def __enter__(self) -> FolderLock:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def remove_temporaries(folder: str | os.PathLike) -> int:
+    """Remove the temporary files of :func:`atomic_write_bytes` a killed writer left in ``folder``
+    (the renamed files are whole); call it only as the folder's one writer. Returns how many."""
+    n = 0
+    for tmp in Path(folder).glob(".*.tmp"):
+        tmp.unlink(missing_ok=True)
+        n += 1
+    return n
+
+
+# -- damaged files ---------------------------------------------------------------------------------
+def read_json(path: str | os.PathLike, what: str) -> dict[str, Any]:
+    """The JSON object in ``path`` (``what`` names the file's role); ``ValueError`` naming the file and
+    what is wrong when it is empty, truncated, not JSON or not an object."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise ValueError(f"{path} is not a {what} (not text)") from None
+    if not text.strip():
+        raise ValueError(f"{path} is empty; a {what} holds a JSON object")
+    try:
+        d = json.loads(text)
+    except ValueError as e:
+        raise ValueError(f"{path} is not a {what} (damaged JSON: {e})") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"{path} is not a {what} (a JSON {type(d).__name__}, not an object)")
+    return d
+
+
+def check_fields(path: str | os.PathLike, d: dict[str, Any], fields: dict[str, str], what: str) -> None:
+    """``ValueError`` naming ``path`` unless every key of ``fields`` present in ``d`` has its kind:
+    ``"str"``, ``"names"`` (a non-empty list of strings), ``"count"`` (an integer >= 1),
+    ``"index"`` (an integer >= 0) or ``"number"`` (a finite number)."""
+    for k, kind in fields.items():
+        if k not in d:
+            continue
+        v = d[k]
+        ok = {
+            "str": isinstance(v, str) and v != "",
+            "names": isinstance(v, list) and len(v) > 0 and all(isinstance(x, str) for x in v),
+            "count": isinstance(v, int) and not isinstance(v, bool) and v >= 1,
+            "index": isinstance(v, int) and not isinstance(v, bool) and v >= 0,
+            "number": isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v),
+        }[kind]
+        if not ok:
+            want = {
+                "str": "a name",
+                "names": "a non-empty list of names",
+                "count": "an integer of at least 1",
+                "index": "an integer of at least 0",
+                "number": "a finite number",
+            }[kind]
+            raise ValueError(f"{path} is not a valid {what}: {k} is {v!r}, it must be {want}")
+
+
+def read_csv(path: str | os.PathLike, required: tuple[str, ...], what: str) -> list[dict[str, str]]:
+    """The rows of a CSV written by :func:`atomic_write_csv`; ``ValueError`` naming the file when it
+    is empty, truncated (the writers end every row with a newline), lacks a ``required`` column, or
+    has a row with too few or too many fields."""
+    import csv
+    import io
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise ValueError(f"{path} is not a {what} (not text)") from None
+    if not text:
+        raise ValueError(f"{path} is empty; a {what} has a header row")
+    if not text.endswith("\n"):
+        raise ValueError(f"{path} is truncated (its last row is incomplete); write it again")
+    try:
+        header, *lines = list(csv.reader(io.StringIO(text)))
+    except (csv.Error, ValueError) as e:
+        raise ValueError(f"{path} is not a {what} ({e})") from None
+    missing = [k for k in required if k not in header]
+    if missing:
+        raise ValueError(f"{path} is not a {what}: it lacks the column(s) {', '.join(missing)}")
+    rows = []
+    for n, fields in enumerate(lines, start=2):
+        if len(fields) != len(header):
+            raise ValueError(
+                f"{path} is damaged: line {n} has {len(fields)} fields, the header {len(header)}"
+            )
+        rows.append(dict(zip(header, fields)))
+    return rows
+
+
 def episode_arrays(
     frames: list[dict[str, np.ndarray]],
     actions: list,
@@ -156,6 +309,13 @@ def validate_episode(ep: dict[str, Any]) -> None:
         raise ValueError(f"episode gripper has length {len(ep['gripper'])}, expected T+1={t + 1}")
 
 
+OBS_MODES = ("rgb", "rgb+depth", "state")
+"""What an episode folder's observations are (its meta.json's ``obs_mode``)."""
+
+META_FIELDS = {"task": "str", "cameras": "names", "resolution": "count", "obs_mode": "str", "seed": "index"}
+"""The kinds of the meta.json fields the readers rely on (see :func:`check_fields`)."""
+
+
 class EpisodeDir:
     """A folder of episode files with a ``meta.json``; safe to append to and to resume."""
 
@@ -163,7 +323,13 @@ class EpisodeDir:
         self.root = Path(root)
         meta_path = self.root / "meta.json"
         if meta_path.exists():
-            self.meta = json.loads(meta_path.read_text())
+            self.meta = read_json(meta_path, "episode folder's meta.json")
+            check_fields(meta_path, self.meta, META_FIELDS, "episode folder's meta.json")
+            if self.meta.get("obs_mode", "rgb") not in OBS_MODES:
+                raise ValueError(
+                    f"{meta_path} is not a valid episode folder's meta.json: obs_mode is "
+                    f"{self.meta['obs_mode']!r}, it must be one of {', '.join(OBS_MODES)}"
+                )
             if meta is not None:
                 clash = {k: (self.meta.get(k), v) for k, v in meta.items() if self.meta.get(k) != v}
                 if clash:
@@ -199,9 +365,28 @@ class EpisodeDir:
         return self.write((idx[-1] + 1) if idx else 0, ep)
 
     def read(self, i: int, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
-        """Episode ``i``'s arrays (only ``keys``, if given: the others are never decompressed)."""
-        with np.load(self.path(i)) as z:
-            return {k: z[k] for k in z.files if keys is None or k in keys}
+        """Episode ``i``'s arrays (only ``keys``, if given: the others are never decompressed);
+        ``ValueError`` naming the file when it is damaged (truncated, not an npz, pickled objects)."""
+        p = self.path(i)
+        try:
+            with np.load(p) as z:
+                if not isinstance(z, np.lib.npyio.NpzFile):
+                    raise ValueError("a single array, not an npz archive of an episode's arrays")
+                return {k: z[k] for k in z.files if keys is None or k in keys}
+        except FileNotFoundError:
+            raise
+        except Exception as e:  # zipfile.BadZipFile, EOFError, zlib.error, OSError, pickled data ...
+            raise ValueError(
+                f"{p} is a damaged episode file ({first_line(e)}); delete it, or let mv-collect rewrite it"
+            ) from None
+
+    def check(self, i: int) -> None:
+        """``ValueError`` naming episode ``i``'s file unless it reads whole and follows the format."""
+        ep = self.read(i)
+        try:
+            validate_episode(ep)
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"{self.path(i)} is a damaged episode file ({e})") from None
 
     def __iter__(self):
         for i in self.indices():

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import torch
 
+from mv_maniskill.agents.run import plain_state, read_checkpoint
 from mv_maniskill.data import atomic_write_bytes, atomic_write_text
 
 
@@ -22,7 +23,7 @@ def main() -> None:
     p.add_argument("out", type=Path)
     p.add_argument("--command", default="", help="the command that produced the run, recorded verbatim")
     args = p.parse_args()
-    ckpt = torch.load(args.run / "checkpoint.pt", map_location="cpu", weights_only=False)
+    ckpt = read_checkpoint(args.run / "checkpoint.pt")  # weights_only: no code of the file runs
     slim = {
         "config": ckpt["config"],
         "env_steps": ckpt["env_steps"],
@@ -31,7 +32,7 @@ def main() -> None:
         "learner": {"q": ckpt["learner"]["q"], "updates": ckpt["learner"]["updates"]},
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(args.out / "checkpoint.pt", lambda f: torch.save(slim, f))
+    atomic_write_bytes(args.out / "checkpoint.pt", lambda f: torch.save(plain_state(slim), f))
     for name in ("config.json", "metrics.csv", "learning_curve.png", "eval_subsets.csv", "eval_subsets.png"):
         if (args.run / name).exists():
             shutil.copyfile(args.run / name, args.out / name)

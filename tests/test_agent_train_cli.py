@@ -8,8 +8,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
+from mv_maniskill.agents.run import read_checkpoint
 from mv_maniskill.cli.train import main
 from mv_maniskill.data import EpisodeDir
 from mv_maniskill.synthetic import record_demos
@@ -22,7 +24,7 @@ TINY = [
 
 
 def ckpt(run: Path) -> dict:
-    return torch.load(run / "checkpoint.pt", weights_only=False)
+    return read_checkpoint(run / "checkpoint.pt")
 
 
 def check_folder(run: Path) -> int:
@@ -98,6 +100,7 @@ def test_train_resume_and_errors(tmp_path, capsys):
     assert "not an episode folder" in capsys.readouterr().err and not bad.exists()
 
 
+@pytest.mark.heavy
 def test_kill_and_resume(tmp_path):
     run = tmp_path / "k"
     cmd = [
@@ -163,6 +166,7 @@ def test_settings_added_after_a_run_match_at_their_defaults():
     assert config_mismatch(saved, now) != []  # without defaults every missing setting differs
 
 
+@pytest.mark.heavy
 def test_two_seeded_runs_give_the_same_run(tmp_path):
     """The whole Trainer (demos, collection, exploration, updates, evaluation) is a function of its seed."""
     args = TINY + ["--total-env-steps", "120", "--eval-interval", "60", "--output-dir", str(tmp_path)]
@@ -209,3 +213,19 @@ def test_config_json_round_trips_every_setting(tmp_path):
     legacy = TrainConfig.from_dict(old)
     assert (legacy.layer_norm, legacy.action_features, legacy.act_cem_samples) == (False, "raw", None)
     assert TrainConfig().layer_norm is True
+
+
+def test_head_hidden_sets_the_heads_width_and_runs_before_it_keep_theirs():
+    from mv_maniskill.agents.run import UsageError
+    from mv_maniskill.agents.trainer import TrainConfig
+
+    def width(cfg: TrainConfig) -> int:
+        return cfg.build_qnetwork().heads[0].mlp[-1].in_features
+
+    assert width(TrainConfig(task="MVSynthetic-v0", embed_dim=24)) == 24
+    assert width(TrainConfig(task="MVSynthetic-v0", embed_dim=24, head_hidden=40)) == 40
+    saved = TrainConfig(task="MVSynthetic-v0", embed_dim=24).to_dict()
+    del saved["head_hidden"]  # a run written before the setting existed: its head was embed_dim wide
+    assert width(TrainConfig.from_dict(saved)) == 24
+    with pytest.raises(UsageError, match="head_hidden must be at least 1"):
+        TrainConfig(task="MVSynthetic-v0", head_hidden=0).validate()

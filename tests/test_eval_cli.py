@@ -5,6 +5,7 @@ import json
 
 import pytest
 
+from mv_maniskill.agents.run import read_checkpoint
 from mv_maniskill.cli.drift import main as drift_main
 from mv_maniskill.cli.evaluate import all_subsets, main, parse_subsets
 from mv_maniskill.cli.train import main as train_main
@@ -111,7 +112,7 @@ def test_an_interrupted_evaluation_redoes_only_its_unfinished_cells(run_dir, tmp
         again[1]["views"] == "right" and again[1]["success"] == full[1]["success"]
     )  # seeded: the same result
     assert again[1]["wall_s"] != full[1]["wall_s"]  # this one ran again
-    # another episode count (or seed, CEM, checkpoint) is another cell
+    # another episode count (or seed, CEM, checkpoint) is another cell, written beside the others
     assert (
         main(
             [
@@ -128,7 +129,9 @@ def test_an_interrupted_evaluation_redoes_only_its_unfinished_cells(run_dir, tmp
         )
         == 0
     )
-    (row,) = csv.DictReader(path.open())
+    rows = list(csv.DictReader(path.open()))
+    assert rows[:2] == again  # the rows of the other settings stay as they were
+    (row,) = rows[2:]
     assert row["episodes"] == "2" and row["wall_s"] != full[0]["wall_s"]
 
 
@@ -194,7 +197,7 @@ def test_eval_of_a_hand_built_q_gives_the_successes_known_in_advance(tmp_path):
         == 0
     )
     run = tmp_path / "h"
-    ck = torch.load(run / "checkpoint.pt", weights_only=False)
+    ck = read_checkpoint(run / "checkpoint.pt")
     q = ck["learner"]["q"]
     first = [k for k in q if k.startswith("heads.0.mlp.") and k.endswith(".weight")]
     for k in q:

@@ -16,9 +16,12 @@ from mv_maniskill.agents.pretrain import (
     paired_states,
     state_positions,
 )
+from mv_maniskill.agents.run import read_checkpoint
 from mv_maniskill.cli import collect
 from mv_maniskill.cli.train import main as train_main
 from mv_maniskill.data import EpisodeDir
+
+pytestmark = pytest.mark.heavy  # training runs: not in the fast tier
 
 
 def square_episodes(n: int, steps: int = 6, res: int = 16, seed: int = 0):
@@ -228,7 +231,7 @@ def test_mv_train_pretrains_then_freezes_the_encoder(paired_demos, tmp_path, cap
     assert train_main([*full, "--encoder", "sv_rgbd"]) == 2
     assert "sv_rgbd reads depth, so its demonstrations need it too" in capsys.readouterr().err
     assert train_main(full + ["--freeze-encoder"]) == 0
-    ck = torch.load(tmp_path / "r" / "checkpoint.pt", weights_only=False)
+    ck = read_checkpoint(tmp_path / "r" / "checkpoint.pt")
     assert ck["pretrained"] is True and ck["learner"]["updates"] >= 5
     q, t1 = ck["learner"]["q"], ck["learner"]["target1"]
     enc = [k for k in q if k.startswith("encoder.")]
@@ -255,7 +258,7 @@ def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demo
     # a run on a subset of the recorded views gets the keypoint labels of its own views only
     one = [*full, "--state-readout", "--pretrain-keypoints", "1.0", "--encoder", "sv_shoulder"]
     assert train_main([*one, "--views", "shoulder", "--run-name", "ro_one"]) == 0
-    ck = torch.load(tmp_path / "ro" / "checkpoint.pt", weights_only=False)
+    ck = read_checkpoint(tmp_path / "ro" / "checkpoint.pt")
     q, t1 = ck["learner"]["q"], ck["learner"]["target1"]
     # the read-out estimates the 16 numbers of Stacking I's state; towers and read-out stayed as
     # pretrained, the MLP above the estimate and the Q-head learned
@@ -279,7 +282,7 @@ def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demo
     )
     assert "has another encoder: embed_dim (16 there, 8 here)" in capsys.readouterr().err
     assert train_main([*reuse, "--run-name", "ro2", "--pretrained-from", str(tmp_path / "ro")]) == 0
-    q2 = torch.load(tmp_path / "ro2" / "checkpoint.pt", weights_only=False)["learner"]["q"]
+    q2 = read_checkpoint(tmp_path / "ro2" / "checkpoint.pt")["learner"]["q"]
     assert all(torch.equal(q2[k], q[k]) for k in fixed)
     assert any(not torch.equal(q2[k], q[k]) for k in q if k.startswith("heads."))  # its own Q-learning
     # the same from cached estimates: the towers run once per stored frame, not in every update
@@ -289,7 +292,7 @@ def test_state_readout_run_learns_on_a_frozen_estimate_and_evaluates(paired_demo
     assert train_main([*cache, "--run-name", "ro_cached"]) == 0
     rows = (tmp_path / "ro_cached" / "metrics.csv").read_text().splitlines()
     assert any(",time/cache_estimates_s," in r for r in rows)
-    q3 = torch.load(tmp_path / "ro_cached" / "checkpoint.pt", weights_only=False)["learner"]["q"]
+    q3 = read_checkpoint(tmp_path / "ro_cached" / "checkpoint.pt")["learner"]["q"]
     assert all(torch.equal(q3[k], q[k]) for k in fixed)
     # the per-view MLP read-out trains in pretraining and loads back with its run
     assert train_main([*full, "--state-readout", "--readout-head", "view_mlp", "--run-name", "ro_mlp"]) == 0
@@ -358,7 +361,7 @@ def test_a_killed_pretraining_resumes_at_its_checkpoint_as_if_never_stopped(
     args += ["--pretrain-updates", "12", "--pretrain-report-interval", "4", "--pretrain-keypoints", "1.0"]
     args += ["--pretrain-state-dir", str(paired_demos / "state"), "--state-readout", "--freeze-encoder"]
     assert train_main(args) == 0
-    whole = torch.load(tmp_path / "whole" / "checkpoint.pt", weights_only=False)
+    whole = read_checkpoint(tmp_path / "whole" / "checkpoint.pt")
 
     step = StatePretrainer.step
 
@@ -373,11 +376,11 @@ def test_a_killed_pretraining_resumes_at_its_checkpoint_as_if_never_stopped(
     assert train_main(killed) == 130  # mv-train's exit status when interrupted
     # the one line it leaves says where to resume from
     assert f"--resume {tmp_path / 'killed'}" in capsys.readouterr().err.splitlines()[-1]
-    ck = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)
+    ck = read_checkpoint(tmp_path / "killed" / "checkpoint.pt")
     assert ck["pretrained"] is False and ck["pretrain"]["steps"] == 8 and ck["learner"]["updates"] == 0
     monkeypatch.setattr(StatePretrainer, "step", step)
     assert train_main([*killed, "--resume", str(tmp_path / "killed")]) == 0
-    resumed = torch.load(tmp_path / "killed" / "checkpoint.pt", weights_only=False)
+    resumed = read_checkpoint(tmp_path / "killed" / "checkpoint.pt")
     assert resumed["pretrained"] is True and resumed["pretrain"] is None
     for net in ("q", "target1", "target2"):
         mine, ref = resumed["learner"][net], whole["learner"][net]

@@ -1,7 +1,6 @@
 """mv-train's offline phase: updates on the demonstrations before any online step."""
 
-import torch
-
+from mv_maniskill.agents.run import read_checkpoint
 from mv_maniskill.cli.train import main
 from mv_maniskill.synthetic import record_demos
 
@@ -17,7 +16,7 @@ def test_offline_updates_come_first_and_add_to_online_ones(tmp_path, capsys):
     record_demos(tmp_path / "demos", 60, seed=1)
     args = TINY + ["--demo-dir", str(tmp_path / "demos"), "--output-dir", str(tmp_path), "--run-name", "r"]
     assert main(args + ["--offline-updates", "60", "--total-env-steps", "100"]) == 0
-    ck = torch.load(tmp_path / "r" / "checkpoint.pt", weights_only=False)
+    ck = read_checkpoint(tmp_path / "r" / "checkpoint.pt")
     assert ck["learner"]["updates"] == 60 + ck["env_steps"]  # updates_per_step = 1 on top of the offline 60
     rows = (tmp_path / "r" / "metrics.csv").read_text().splitlines()[1:]
     first = [r for r in rows if r.startswith("0,")]
@@ -41,7 +40,7 @@ def test_offline_phase_evaluates_every_interval(tmp_path, capsys):
     assert at == [20, 40]  # the phase's end (60) is the curve's first eval/ point, as without the interval
     assert all(0 <= float(r[3]) <= 1 for r in rows if r[2] == "offline/success")
     assert any(r[1] == "60" and r[2] == "eval/success" for r in rows)
-    state = torch.load(tmp_path / "r" / "checkpoint.pt", weights_only=False)
+    state = read_checkpoint(tmp_path / "r" / "checkpoint.pt")
     assert state["learner"]["updates"] == 62  # the phase's 60 and one per online transition
     # the interval may change on resume; the length of the phase may not
     assert main(args + ["--offline-eval-interval", "30", "--resume", str(tmp_path / "r")]) == 0

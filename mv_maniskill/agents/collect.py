@@ -50,6 +50,17 @@ class ExplorationConfig:
     """Probability that a random action has its terminate command on (open/close are fair coins). Kept
     small: at 0.1 with epsilon 0.2 half of all 36-step episodes ended by a random terminate."""
 
+    def __post_init__(self) -> None:
+        ranges = {  # written so that NaN fails every one
+            "epsilon": (0 <= self.epsilon <= 1, "a probability in [0, 1]"),
+            "noise_std": (0 <= self.noise_std < float("inf"), "finite and at least 0"),
+            "noise_floor": (0 <= self.noise_floor < float("inf"), "finite and at least 0"),
+            "random_terminate_prob": (0 <= self.random_terminate_prob <= 1, "a probability in [0, 1]"),
+        }
+        for name, (ok, valid) in ranges.items():
+            if not ok:
+                raise ValueError(f"exploration.{name} must be {valid}, got {getattr(self, name)}")
+
 
 def autoreset_mode(envs: gym.vector.VectorEnv) -> gym.vector.AutoresetMode:
     mode = envs.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)

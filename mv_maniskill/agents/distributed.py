@@ -18,6 +18,7 @@ Ray is an optional extra (``pip install -e .[ray]``); nothing here imports it at
 
 from __future__ import annotations
 
+import os
 import socket
 from typing import Any
 
@@ -62,8 +63,28 @@ def check_address(address: str, timeout: float = 3.0) -> None:
         ) from None
 
 
+def local_ray_kwargs(num_cpus: int | None, environ: dict[str, str] | None = None) -> dict[str, Any]:
+    """The ``ray.init`` arguments of the local Ray a run starts for itself, and its environment:
+    token authentication on (``RAY_AUTH_MODE=token`` in ``environ``, default ``os.environ``; Ray
+    2.61's own default too), so a process that reaches its ports cannot run code on it without the
+    token in ``~/.ray/auth_token``; no dashboard (no HTTP server); no log streaming. Ray's servers
+    listen on every interface all the same: ``ray.init`` turns a loopback ``_node_ip_address``
+    into the host's address (measured with ray 2.61), so a machine on an untrusted network needs
+    its firewall (README). ``RayUnavailable`` when ``RAY_AUTH_MODE=disabled`` asks for a cluster
+    without authentication."""
+    environ = os.environ if environ is None else environ
+    if environ.get("RAY_AUTH_MODE", "token").lower() != "token":
+        raise RayUnavailable(
+            f"RAY_AUTH_MODE={environ['RAY_AUTH_MODE']} would start a local Ray without authentication, "
+            "which anyone who reaches its ports can run code on; unset it (token authentication)"
+        )
+    environ["RAY_AUTH_MODE"] = "token"
+    return dict(num_cpus=num_cpus, log_to_driver=False, include_dashboard=False)
+
+
 def init_ray(address: str | None, num_cpus: int | None = None) -> Any:
-    """Join the cluster at ``address``, or start a local Ray (``num_cpus`` CPUs) where it is None."""
+    """Join the cluster at ``address``, or start a local Ray (``num_cpus`` CPUs, with
+    :func:`local_ray_kwargs`) where it is None."""
     ray = import_ray()
     if ray.is_initialized():
         return ray
@@ -71,7 +92,7 @@ def init_ray(address: str | None, num_cpus: int | None = None) -> Any:
         check_address(address)
         ray.init(address=address, log_to_driver=False, include_dashboard=False)
     else:
-        ray.init(num_cpus=num_cpus, log_to_driver=False, include_dashboard=False)
+        ray.init(**local_ray_kwargs(num_cpus))
     return ray
 
 

@@ -2,12 +2,16 @@
 
     run = RunFolder("runs/my_run")
     run.write_config(cfg)          # config.json (TrainConfig.from_dict reads it back, field for field)
-    run.save_checkpoint(state)     # checkpoint.pt, atomically
+    run.save_checkpoint(state)     # checkpoint.pt, atomically: tensors and plain data only
     run.check_resumable(cfg)       # one-line UsageError naming every setting that differs
     log = run.metrics()            # metrics.csv (long format) and TensorBoard events
     run.plot(log)                  # learning_curve.png
     run.discard_after(...)         # what a killed run wrote after its last checkpoint
     cfg, qnet, raw, env_steps = run.load()   # mv-eval and the scripts load a run this way
+
+Checkpoints load with ``torch.load(..., weights_only=True)`` (:func:`read_checkpoint`): no code runs
+when a run is read, and a file that is not a checkpoint is refused with one line naming it. A run
+folder has one writer at a time (:class:`mv_maniskill.data.FolderLock`).
 
 Layout of a run folder: ``config.json``, ``checkpoint.pt``, ``metrics.csv``, ``tensorboard/``,
 ``learning_curve.png``, ``episodes/`` (the collected episodes), ``demos/`` (recorded demonstrations
@@ -33,6 +37,9 @@ from mv_maniskill.data import (
     atomic_write_csv,
     atomic_write_figure,
     atomic_write_text,
+    check_fields,
+    first_line,
+    read_json,
 )
 
 
@@ -53,6 +60,134 @@ RESUMABLE_CHANGES = frozenset(
     }
 )
 """Config fields that may differ between a checkpoint and the run resuming it."""
+
+
+# -- checkpoints: tensors and plain data only -----------------------------------------------------
+def _numpy_array_globals() -> list:
+    """What unpickling a numpy array of numbers needs (``numpy.random.get_state()``'s key array, in
+    checkpoints written before they held plain data only): its reconstructor, ``ndarray``, ``dtype``
+    and the number dtypes' classes. Nothing here calls anything but numpy's array constructor."""
+    import numpy as np
+
+    try:
+        from numpy._core.multiarray import _reconstruct
+    except ImportError:  # numpy 1
+        from numpy.core.multiarray import _reconstruct
+    numbers = [type(np.dtype(t)) for t in "?bBhHiIlLqQefd"]  # numpy.dtypes.UInt32DType ...
+    return [_reconstruct, np.ndarray, np.dtype, *numbers]
+
+
+PLAIN = (str, int, float, bool, type(None))
+
+
+def plain_state(obj: Any) -> Any:
+    """``obj`` with numpy arrays and scalars as lists and Python numbers (tensors, dicts, lists and
+    tuples kept): what a checkpoint holds, so that it loads with ``weights_only=True``."""
+    import numpy as np
+
+    if isinstance(obj, dict):
+        return {k: plain_state(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return type(obj)(plain_state(v) for v in obj)
+    if isinstance(obj, np.ndarray | np.generic):
+        return obj.tolist()
+    return obj
+
+
+def _foreign(obj: Any, where: str = "") -> str | None:
+    """Where in ``obj`` something lies that is not a tensor or plain data (None where nothing)."""
+    import numpy as np
+
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if not isinstance(k, str | int):
+                return f"{where}[{k!r}]"
+            bad = _foreign(v, f"{where}.{k}" if where else str(k))
+            if bad:
+                return bad
+        return None
+    if isinstance(obj, list | tuple):
+        for i, v in enumerate(obj):
+            bad = _foreign(v, f"{where}[{i}]")
+            if bad:
+                return bad
+        return None
+    if isinstance(obj, (torch.Tensor, *PLAIN)):
+        return None
+    if isinstance(obj, np.ndarray) and obj.dtype.kind in "biuf":
+        return None
+    return f"{where} ({type(obj).__name__})"
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The state an mv-train checkpoint at ``path`` holds, loaded with ``weights_only=True`` (no code
+    runs; the only globals allowed beyond torch's own rebuild numpy arrays of numbers). ``UsageError``
+    naming the file when it is damaged, not a checkpoint, or holds anything but tensors and plain
+    data: a config, counters and the learner's weights."""
+    path = Path(path)
+    try:
+        with torch.serialization.safe_globals(_numpy_array_globals()):
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise UsageError(f"no checkpoint at {path}; pass a run folder written by mv-train") from None
+    except Exception as e:  # pickle.UnpicklingError, RuntimeError, EOFError, zip errors ...
+        # torch's message names what it refused on a line of its own, amid lines of advice
+        advice = ("Weights only load failed", "Please file", "Check the documentation")
+        lines = [x.strip().removeprefix("WeightsUnpickler error:").strip() for x in str(e).splitlines()]
+        lines = [x for x in lines if x and not x.startswith(advice)]
+        why = lines[0] if "Weights only load failed" in str(e) and lines else first_line(e)
+        raise UsageError(
+            f"{path} is not a valid mv-train checkpoint ({why}); nothing of it was run"
+        ) from None
+    if not isinstance(ckpt, dict) or not isinstance(ckpt.get("config"), dict):
+        raise UsageError(f"{path} is not an mv-train checkpoint (it holds no config)")
+    bad = _foreign(ckpt)
+    if bad:
+        raise UsageError(f"{path} is not an mv-train checkpoint: {bad} is neither a tensor nor plain data")
+    try:
+        check_fields(path, ckpt["config"], CONFIG_FIELDS, "mv-train checkpoint's config")
+        missing = [k for k in ("task", "encoder", "views") if k not in ckpt["config"]]
+        if missing:
+            raise ValueError(f"{path} is not an mv-train checkpoint: its config lacks {', '.join(missing)}")
+        check_fields(path, ckpt, {"env_steps": "index", "episodes_written": "index"}, "mv-train checkpoint")
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    learner = ckpt.get("learner")
+    if (
+        not isinstance(learner, dict)
+        or not isinstance(learner.get("q"), dict)
+        or not learner["q"]
+        or not all(isinstance(v, torch.Tensor) for v in learner["q"].values())
+    ):
+        raise UsageError(f"{path} is not an mv-train checkpoint (it lacks the learner's weights)")
+    return ckpt
+
+
+CONFIG_FIELDS = {
+    "task": "str",
+    "encoder": "str",
+    "views": "names",
+    "resolution": "count",
+    "seed": "index",
+}
+"""The kinds of the run settings every reader of a run relies on (see :func:`check_fields`)."""
+
+
+def read_config_json(
+    path: str | Path, required: tuple[str, ...] = ("task", "encoder", "views")
+) -> dict[str, Any]:
+    """A run's ``config.json`` (as :meth:`RunFolder.write_config` wrote it); ``ValueError`` naming the
+    file when it is damaged, lacks a ``required`` setting, or its task, encoder or views (where
+    present) are not names."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path.parent} holds no config.json; pass run folders written by mv-train")
+    c = read_json(path, "run's config.json")
+    missing = [k for k in required if k not in c]
+    if missing:
+        raise ValueError(f"{path} is not a run's config.json: it lacks {', '.join(missing)}")
+    check_fields(path, c, CONFIG_FIELDS, "run's config.json")
+    return c
 
 
 # -- config round trip -----------------------------------------------------------------------------
@@ -145,8 +280,19 @@ class MetricsLog:
             self.writer = None
 
     def rows(self) -> list[dict[str, str]]:
+        """The logged rows; a last line cut short by a killed writer is left out, and a row that is
+        not ``int,int,key,number`` is a ``ValueError`` naming the file and the line."""
         with open(self.path, newline="") as f:
-            return [r for r in csv.DictReader(f) if r.get("value") not in (None, "")]
+            rows = [r for r in csv.DictReader(f) if r.get("value") not in (None, "")]
+        for r in rows:
+            try:
+                int(r["env_step"]), int(r["update"]), float(r["value"])
+            except (KeyError, TypeError, ValueError):
+                raise ValueError(
+                    f"{self.path} is damaged: a row ({', '.join(map(str, r.values()))}) is not "
+                    "env_step,update,key,value"
+                ) from None
+        return rows
 
 
 def plot_curve(log: MetricsLog, path: Path, title: str) -> None:
@@ -268,17 +414,14 @@ class RunFolder:
         atomic_write_text(self.config_path, json.dumps(config_dict(cfg), indent=2))
 
     def save_checkpoint(self, state: dict[str, Any]) -> None:
-        atomic_write_bytes(self.checkpoint_path, lambda f: torch.save(state, f))
+        """``checkpoint.pt``, atomically, as tensors and plain data (:func:`plain_state`)."""
+        plain = plain_state(state)
+        atomic_write_bytes(self.checkpoint_path, lambda f: torch.save(plain, f))
 
     def load_checkpoint(self) -> dict[str, Any]:
-        """The checkpoint's state; ``UsageError`` if there is none, ``ValueError`` if it is not mv-train's."""
-        path = self.checkpoint_path
-        if not path.exists():
-            raise UsageError(f"no checkpoint at {path}; pass a run folder written by mv-train")
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-        if not isinstance(ckpt, dict) or "config" not in ckpt or "learner" not in ckpt:
-            raise ValueError(f"{path} is not an mv-train checkpoint (it lacks config and learner state)")
-        return ckpt
+        """The checkpoint's state (:func:`read_checkpoint`); ``UsageError`` if there is none or it is
+        not a valid mv-train checkpoint."""
+        return read_checkpoint(self.checkpoint_path)
 
     def check_resumable(self, now: dict[str, Any], saved: dict[str, Any], defaults: dict[str, Any]) -> None:
         """``UsageError`` naming every setting of ``now`` that differs from the checkpoint's ``saved``

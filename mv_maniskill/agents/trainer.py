@@ -19,6 +19,8 @@ reset). Bad settings raise :class:`UsageError` (a ``ValueError``) with a one-lin
 from __future__ import annotations
 
 import dataclasses
+import math
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -47,10 +49,12 @@ from mv_maniskill.agents.run import (
     RunFolder,
     UsageError,
     config_dict,
+    config_mismatch,
     dataclass_from_dict,
     load_run,
+    read_config_json,
 )
-from mv_maniskill.data import EpisodeDir
+from mv_maniskill.data import LOCK_FILE, EpisodeDir, FolderLock
 from mv_maniskill.envs import BACKENDS
 from mv_maniskill.synthetic import ENV_ID as SYNTHETIC_TASK
 from mv_maniskill.tasks import DEFAULT_RESOLUTION, check_task, is_simulated
@@ -90,7 +94,11 @@ class TrainConfig:
     """Torch CPU threads (0: torch's default). One is fastest for these small networks on a shared CPU:
     on the 2-core test machine the default of 2 threads was 20 to 50 times slower under load."""
     embed_dim: int = EMBED_DIM
-    """Width of the tower embeddings and of the Q-network's dense layers."""
+    """Width of the tower embeddings and of the Q-network's dense layers (the head's unless head_hidden)."""
+    head_hidden: int | None = None
+    """Width of the Q-head's dense layers; None: embed_dim. The head scores every CEM sample of the
+    learner's maximisers, so its width sets most of a state agent's update cost (a 256-wide layer
+    costs four times a 128-wide one)."""
     channels: int = CHANNELS
     """Channels of every conv layer of a tower."""
     tower: str = "strided"
@@ -242,17 +250,8 @@ class TrainConfig:
             raise UsageError(
                 f"{self.encoder} needs a simulated task with a state observation, not {self.task}"
             )
-        if self.demo_dir is not None and not (Path(self.demo_dir) / "meta.json").exists():
-            raise UsageError(
-                f"demo_dir: {self.demo_dir} is not an episode folder (no meta.json); make one with mv-collect"
-            )
-        if self.demo_dir is not None and self.uses_depth:
-            mode = EpisodeDir(self.demo_dir).meta.get("obs_mode")
-            if mode != "rgb+depth":
-                raise UsageError(
-                    f"demo_dir: {self.demo_dir} holds {mode!r} episodes; {self.encoder} reads depth, so its "
-                    "demonstrations need it too (mv-collect without --no-depth)"
-                )
+        if self.demo_dir is not None:
+            self.check_episodes("demo_dir", self.demo_dir)
         if self.pretrain_updates < 0:
             raise UsageError(f"pretrain_updates must be at least 0, got {self.pretrain_updates}")
         if self.pretrain_report_interval < 1:
@@ -269,10 +268,7 @@ class TrainConfig:
                     "pretrain_updates needs --demo-dir (images) and --pretrain-state-dir (the same episodes "
                     "recorded with mv-collect --state and the same --seed)"
                 )
-            if not (Path(self.pretrain_state_dir) / "meta.json").exists():
-                raise UsageError(
-                    f"pretrain_state_dir: {self.pretrain_state_dir} is not an episode folder (no meta.json)"
-                )
+            self.check_episodes("pretrain_state_dir", self.pretrain_state_dir, obs_mode="state")
         if self.pretrained_from is not None:
             if self.pretrain_updates > 0:
                 raise UsageError(
@@ -342,6 +338,74 @@ class TrainConfig:
         ):
             if getattr(self, name) < 1:
                 raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
+        for name in ("learning_starts", "embed_dim", "channels"):
+            if getattr(self, name) < 1:
+                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.head_hidden is not None and self.head_hidden < 1:
+            raise UsageError(f"head_hidden must be at least 1 (or unset: embed_dim), got {self.head_hidden}")
+        for name in ("offline_updates", "offline_eval_interval", "seed", "torch_threads", "synthetic_demos"):
+            if getattr(self, name) < 0:
+                raise UsageError(f"{name} must be at least 0, got {getattr(self, name)}")
+        # updates_per_step may be fractional (int(updates_per_step * env_steps) updates in all)
+        if not (math.isfinite(self.updates_per_step) and self.updates_per_step > 0):
+            raise UsageError(
+                f"updates_per_step must be a finite number above 0 (fractions allowed), got {self.updates_per_step}"
+            )
+        if not (math.isfinite(self.step_penalty) and 0 <= self.step_penalty < 1):
+            raise UsageError(
+                f"step_penalty must be in [0, 1) (reward paid per step), got {self.step_penalty}"
+            )
+        if self.demo_fraction is not None and not 0.0 <= self.demo_fraction <= 1.0:
+            raise UsageError(f"demo_fraction is a share of the batch in [0, 1], got {self.demo_fraction}")
+        if not math.isfinite(self.pretrain_keypoints):
+            raise UsageError(f"pretrain_keypoints must be a finite weight, got {self.pretrain_keypoints}")
+        if not 8 <= self.resolution <= 1024:
+            raise UsageError(f"resolution must be from 8 to 1024 pixels, got {self.resolution}")
+
+    def check_episodes(self, name: str, path: Path, obs_mode: str | None = None) -> None:
+        """``UsageError`` unless the episode folder ``path`` (the setting ``name``) holds episodes of
+        this run's task, cameras, resolution and observations (``obs_mode``: those it must hold,
+        default what the run reads): the difference named in one line."""
+        try:
+            folder = EpisodeDir(path)
+        except (FileNotFoundError, ValueError) as e:
+            raise UsageError(f"{name}: {e}; make one with mv-collect") from None
+        meta = folder.meta
+        where = f"{name}: {path}"
+        if meta.get("task") != self.task:
+            raise UsageError(
+                f"{where} holds episodes of {meta.get('task')!r}; this run's task is {self.task}"
+            )
+        if not len(folder):
+            raise UsageError(f"{where} holds no episode; fill it with mv-collect")
+        mode = meta.get("obs_mode")
+        if obs_mode is not None:  # labels: that mode exactly
+            if mode != obs_mode:
+                raise UsageError(
+                    f"{where} holds {mode!r} episodes, {obs_mode!r} ones are needed (mv-collect --state)"
+                )
+            return
+        if self.obs_mode == "state" or mode == "state":
+            if mode != self.obs_mode:
+                raise UsageError(
+                    f"{where} holds {mode!r} episodes; encoder {self.encoder} reads {self.obs_mode!r} ones"
+                )
+            return
+        if self.uses_depth and mode != "rgb+depth":
+            raise UsageError(
+                f"{where} holds {mode!r} episodes; {self.encoder} reads depth, so its "
+                "demonstrations need it too (mv-collect without --no-depth)"
+            )
+        cameras = meta.get("cameras", list(interface.CAMERAS))
+        missing = [v for v in self.views if v not in cameras]
+        if missing:
+            raise UsageError(
+                f"{where} holds the cameras {', '.join(cameras)}, not this run's view(s) {', '.join(missing)}"
+            )
+        if meta.get("resolution", self.resolution) != self.resolution:
+            raise UsageError(
+                f"{where} holds {meta['resolution']} px images; this run's resolution is {self.resolution}"
+            )
 
     def act_cem(self) -> CEMSampler:
         """The maximiser the agent acts with (``cem`` with ``act_cem_samples`` samples, if set)."""
@@ -366,6 +430,7 @@ class TrainConfig:
             self.state_readout,
             self.readout_head,
             self.dropout_all_views,
+            head_hidden=self.head_hidden,
         ).to(self.device)
 
     def to_dict(self) -> dict[str, Any]:
@@ -431,30 +496,84 @@ class Trainer:
         cfg.validate()
         self.cfg = cfg
         if cfg.collectors == "ray":  # before any env or demonstration is made
-            from mv_maniskill.agents.distributed import RayUnavailable, check_address, import_ray
+            from mv_maniskill.agents.distributed import (
+                RayUnavailable,
+                check_address,
+                import_ray,
+                local_ray_kwargs,
+            )
 
             try:
                 import_ray()
                 if cfg.ray_address is not None:
                     check_address(cfg.ray_address)
+                else:
+                    local_ray_kwargs(cfg.num_collectors)  # refuses a local Ray without authentication
             except RayUnavailable as e:
                 raise UsageError(str(e)) from None
+        self.created = False  # whether this start made the run folder (removed if it fails)
         if cfg.resume is not None:
             self.folder = RunFolder(cfg.resume)
+            if not self.folder.has_checkpoint():
+                raise UsageError(
+                    f"no checkpoint at {self.folder.checkpoint_path}; pass a run folder written by mv-train"
+                )
+            self.lock = FolderLock(self.folder.root)  # before anything of the folder is read
             try:
-                ckpt = self.folder.load_checkpoint()
-            except ValueError as e:
-                raise UsageError(f"resume: {e}") from None
-            defaults = TrainConfig(task=cfg.task, encoder=cfg.encoder).to_dict()
-            self.folder.check_resumable(cfg.to_dict(), ckpt["config"], defaults)
+                try:
+                    ckpt = self.folder.load_checkpoint()
+                except ValueError as e:
+                    raise UsageError(f"resume: {e}") from None
+                missing = [k for k in ("replay", "learner", "episodes_written", "env_steps") if k not in ckpt]
+                if missing or not all(k in ckpt["learner"] for k in ("target1", "optimizer", "updates")):
+                    raise UsageError(
+                        f"resume: {self.folder.checkpoint_path} holds the weights only (an exported run); "
+                        "it can be evaluated, or trained from with --pretrained-from, not resumed"
+                    )
+                defaults = TrainConfig(task=cfg.task, encoder=cfg.encoder).to_dict()
+                self.folder.check_resumable(cfg.to_dict(), ckpt["config"], defaults)
+            except BaseException:
+                self.lock.release()
+                raise
         else:
             name = cfg.run_name or f"{cfg.task}__{cfg.encoder}__{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
             self.folder = RunFolder(Path(cfg.output_dir) / name)
-            if self.folder.has_checkpoint():
-                raise UsageError(
-                    f"{self.folder.root} already holds a run; resume it with --resume {self.folder.root}"
-                )
+            self.check_new_folder()  # before the lock, which adds its file to the folder
+            self.created = not self.folder.root.exists()
+            self.lock = FolderLock(self.folder.root)
             ckpt = None
+        try:
+            if ckpt is None:
+                self.check_new_folder()  # again, as its one writer
+            self._start(ckpt)
+        except BaseException:
+            self.close(discard=True)
+            raise
+
+    def check_new_folder(self) -> None:
+        """``UsageError`` unless the new run's folder is missing, empty, or this run's own start that
+        was killed before its first checkpoint (its config.json that of this run): no other folder
+        is written to."""
+        root, cfg = self.folder.root, self.cfg
+        if not root.exists() or not any(p.name != LOCK_FILE for p in root.iterdir()):
+            return
+        if self.folder.has_checkpoint():
+            raise UsageError(f"{root} already holds a run; resume it with --resume {root}")
+        try:
+            saved = read_config_json(self.folder.config_path)
+            defaults = TrainConfig(task=cfg.task, encoder=cfg.encoder).to_dict()
+            diff = config_mismatch(saved, cfg.to_dict(), defaults)
+            why = f"its config.json differs: {'; '.join(diff)}" if diff else ""
+        except (FileNotFoundError, ValueError) as e:
+            why = str(e)
+        if why:
+            raise UsageError(
+                f"{root} exists and is not this run's folder ({why}); pass another --run-name or --output-dir"
+            )
+
+    def _start(self, ckpt: dict[str, Any] | None) -> None:
+        """Everything of ``__init__`` after the run folder is locked (undone by it if this fails)."""
+        cfg = self.cfg
         set_deterministic(cfg.seed, cfg.deterministic)
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
@@ -522,7 +641,6 @@ class Trainer:
                     num_cpus=None if cfg.ray_address else cfg.num_collectors,
                 )
             except RayUnavailable as e:
-                self.envs.close()
                 raise UsageError(str(e)) from None
         else:
             self.collector = Collector(
@@ -707,11 +825,20 @@ class Trainer:
         out["time/eval_s"] = time.time() - t
         return out
 
-    def close(self) -> None:
-        self.log.close()
+    def close(self, discard: bool = False) -> None:
+        """Close the envs, collectors and logs and release the run folder; with ``discard``, remove a
+        folder this start made that holds no checkpoint yet (a start that failed or was stopped
+        leaves nothing, and the same command starts it again). ``self.discarded`` says whether it did."""
+        if hasattr(self, "log"):
+            self.log.close()
         if hasattr(self, "collector") and hasattr(self.collector, "close"):
             self.collector.close()
-        self.envs.close()
+        if hasattr(self, "envs"):
+            self.envs.close()
+        self.discarded = discard and self.created and not self.folder.has_checkpoint()
+        if self.discarded:
+            shutil.rmtree(self.folder.root, ignore_errors=True)
+        self.lock.release()
 
     def pretrain(self) -> None:
         """State-supervised pretraining of the encoder on the demonstrations (see TrainConfig)."""

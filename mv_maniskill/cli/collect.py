@@ -17,6 +17,8 @@ Example::
 from __future__ import annotations
 
 import json
+import shutil
+import sys
 from collections.abc import Callable
 from contextlib import closing
 from dataclasses import dataclass, field
@@ -104,16 +106,34 @@ def folder_meta(cfg: CollectConfig, policy, max_episode_steps: int | None) -> di
 
 def collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None = None) -> dict:
     """Fill ``cfg.out`` up to ``cfg.episodes`` episodes; returns a summary. ``on_episode(i, arrays)`` is
-    called with each episode as it was written (e.g. to feed a replay buffer while collecting)."""
+    called with each episode as it was written (e.g. to feed a replay buffer while collecting). The
+    folder has one writer (a second gets a ``ValueError`` naming the first's PID); the episodes it
+    holds are read whole first, and a damaged one is written again."""
+    import mv_maniskill  # noqa: F401  (registers the tasks)
+    from mv_maniskill.data import FolderLock
+
+    validate(cfg)
+    created = not Path(cfg.out).exists()
+    lock = FolderLock(cfg.out)  # one writer; taking it removes what a killed writer left half-written
+    try:
+        return _collect(cfg, on_episode)
+    except BaseException:
+        if created and not any(Path(cfg.out).glob("episode_*.npz")):
+            shutil.rmtree(cfg.out, ignore_errors=True)  # a collection that wrote nothing leaves nothing
+        raise
+    finally:
+        lock.release()
+
+
+def _collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None) -> dict:
+    """:func:`collect` as the folder's one writer."""
     import gymnasium as gym
     from tqdm import tqdm
 
-    import mv_maniskill  # noqa: F401  (registers the tasks)
     from mv_maniskill.data import EpisodeDir
     from mv_maniskill.scripted import make_policy
     from mv_maniskill.scripted.vector import scripted_episodes
 
-    validate(cfg)
     policy = make_policy(cfg.task, cfg.policy, 1, noise=cfg.noise, seed=cfg.seed)
     spec_steps = gym.spec(cfg.task).max_episode_steps
     meta = folder_meta(cfg, policy, spec_steps)
@@ -127,7 +147,14 @@ def collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None =
             )
         del meta["fresh_scene_per_episode"]
     folder = EpisodeDir(cfg.out, meta)
-    have = set(folder.indices())
+    have = set()
+    for i in folder.indices():  # every episode resumed over is read whole; a damaged one is rewritten
+        try:
+            folder.check(i)
+            have.add(i)
+        except ValueError as e:
+            print(f"mv-collect: {e}; writing it again", file=sys.stderr)
+            folder.path(i).unlink()
     todo = [i for i in range(cfg.episodes) if i not in have]
     summary = dict(written=0, successes=0, held=len(have), out=str(cfg.out))
     if not todo:

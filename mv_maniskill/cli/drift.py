@@ -16,13 +16,14 @@ killed sweep redoes only what it had not finished). Writes ``drift.csv``, ``drif
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import tyro
 
+from mv_maniskill.agents.run import read_config_json
+from mv_maniskill.data import FolderLock
 from mv_maniskill.interface import EVAL_SEED
 
 
@@ -50,20 +51,26 @@ class DriftConfig:
 
 
 def run(cfg: DriftConfig) -> list[dict]:
-    from mv_maniskill.cli.evaluate import EvalConfig
-    from mv_maniskill.cli.evaluate import run as evaluate_run
-    from mv_maniskill.data import atomic_write_csv, atomic_write_text
-
     if not cfg.runs:
         raise ValueError("give at least one run folder")
     if any(c < 0 for c in cfg.camera_noise) or any(b < 0 for b in cfg.bin_noise):
         raise ValueError(f"noise must be at least 0, got camera {cfg.camera_noise} and bin {cfg.bin_noise}")
+    for r in cfg.runs:  # every run's config.json read before any cell is made
+        read_config_json(Path(r) / "config.json")
+    with FolderLock(cfg.out):  # one sweep writes the folder (each cell's mv-eval locks its own)
+        return _sweep(cfg)
+
+
+def _sweep(cfg: DriftConfig) -> list[dict]:
+    """:func:`run` as the one writer of ``cfg.out``."""
+    from mv_maniskill.cli.evaluate import EvalConfig
+    from mv_maniskill.cli.evaluate import run as evaluate_run
+    from mv_maniskill.data import atomic_write_csv, atomic_write_text
+
     rows = []
     for run_dir in cfg.runs:
         run_dir = Path(run_dir)
-        if not (run_dir / "config.json").exists():
-            raise FileNotFoundError(f"{run_dir} holds no config.json; pass run folders written by mv-train")
-        c = json.loads((run_dir / "config.json").read_text())
+        c = read_config_json(run_dir / "config.json")
         views = "+".join(c["views"])
         for b in cfg.bin_noise:
             for cam in cfg.camera_noise:

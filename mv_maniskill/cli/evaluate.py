@@ -10,14 +10,16 @@ with the other views masked out (never replaced by blank images). Prints a Markd
 ``eval_subsets.csv`` and ``eval_subsets.png`` into the run folder (or ``--out``). The CSV is
 rewritten after every cell, and a cell already there for the same checkpoint (SHA-1), seed, episode
 count, backend and CEM settings is reused: a killed evaluation run again redoes only the cells it
-had not finished.
+had not finished. Rows of other settings stay in the CSV (a row is keyed by its subset and
+settings); ``mv-table`` shows per subset the row at training noise with the most episodes. One
+evaluation writes a folder at a time (:class:`mv_maniskill.data.FolderLock`).
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import itertools
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +30,7 @@ import tyro
 from tqdm import tqdm
 
 from mv_maniskill.agents.run import load_agent, run_folder, write_ensemble
+from mv_maniskill.data import LOCK_FILE, FolderLock
 from mv_maniskill.interface import EVAL_SEED
 
 
@@ -120,12 +123,18 @@ def acting_cem(tcfg, samples: int | None = None, iterations: int | None = None):
     )
 
 
+EVAL_COLUMNS = ("views", "episodes", "success", "wilson_low", "wilson_high")
+"""Columns every reader of ``eval_subsets.csv`` relies on."""
+
+
 def read_rows(path: Path) -> list[dict[str, str]]:
-    """The rows of an ``eval_subsets.csv`` (none when it does not exist)."""
+    """The rows of an ``eval_subsets.csv`` (none when it does not exist); ``ValueError`` naming it
+    when it is damaged (:func:`mv_maniskill.data.read_csv`)."""
+    from mv_maniskill.data import read_csv
+
     if not path.exists():
         return []
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+    return read_csv(path, EVAL_COLUMNS, "mv-eval table (eval_subsets.csv)")
 
 
 def parse_row(r: dict[str, str]) -> dict:
@@ -145,19 +154,14 @@ def parse_row(r: dict[str, str]) -> dict:
 
 
 def run(cfg: EvalConfig) -> list[dict]:
-    from mv_maniskill.agents.collect import QPolicy, evaluate
-    from mv_maniskill.agents.trainer import make_envs
-    from mv_maniskill.data import atomic_write_csv
-
+    """Evaluate ``cfg.run`` on its view subsets (see the module docstring); returns the rows of this
+    evaluation. ``eval_subsets.csv`` keeps the rows of every other subset and setting stored before."""
     if cfg.video < 0 or cfg.video_scale < 1:
         raise ValueError(
             f"video must be at least 0 and video_scale at least 1, got {cfg.video} and {cfg.video_scale}"
         )
     if cfg.episodes < 1 or cfg.num_envs < 1:
         raise ValueError(f"episodes and num_envs must be at least 1, got {cfg.episodes} and {cfg.num_envs}")
-    from mv_maniskill.agents.encoders import PRIVILEGED_ENCODERS
-    from mv_maniskill.tasks import is_simulated
-
     if cfg.ensemble and cfg.out is None:
         raise ValueError("an ensemble's cells are not one run's; pass --out for them")
     if cfg.ensemble and any(Path(cfg.out).resolve() == Path(m).resolve() for m in (cfg.run, *cfg.ensemble)):
@@ -165,6 +169,27 @@ def run(cfg: EvalConfig) -> list[dict]:
             f"--out {cfg.out} is a member of the ensemble; give the ensemble a folder of its own"
         )
     tcfg, qnet, _, env_steps, members = load_agent(cfg.run, cfg.ensemble)
+    out = Path(cfg.out or (cfg.run if cfg.run.is_dir() else cfg.run.parent))
+    created = not out.exists()
+    lock = FolderLock(out)  # one writer of the evaluation's files
+    try:
+        return _run(cfg, out, tcfg, qnet, env_steps, members)
+    except BaseException:
+        if created and not any(p.name != LOCK_FILE for p in out.iterdir()):
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+    finally:
+        lock.release()
+
+
+def _run(cfg: EvalConfig, out: Path, tcfg, qnet, env_steps: int, members: list[Path]) -> list[dict]:
+    """:func:`run` as the one writer of ``out``."""
+    from mv_maniskill.agents.collect import QPolicy, evaluate
+    from mv_maniskill.agents.encoders import PRIVILEGED_ENCODERS
+    from mv_maniskill.agents.trainer import make_envs
+    from mv_maniskill.data import atomic_write_csv
+    from mv_maniskill.tasks import is_simulated
+
     digest = "+".join(run_folder(m).checkpoint_digest() for m in members)
     if (cfg.camera_noise is not None or cfg.bin_noise is not None) and not is_simulated(tcfg.task):
         raise ValueError(
@@ -180,8 +205,6 @@ def run(cfg: EvalConfig) -> list[dict]:
         subsets = parse_subsets(cfg.subsets, tcfg.views)
     tcfg.backend = cfg.backend
     cem = acting_cem(tcfg, cfg.cem_samples, cfg.cem_iterations)
-    out = cfg.out or (cfg.run if cfg.run.is_dir() else cfg.run.parent)
-    out.mkdir(parents=True, exist_ok=True)
     same = dict(
         seed=str(cfg.seed),
         checkpoint=digest,
@@ -192,12 +215,16 @@ def run(cfg: EvalConfig) -> list[dict]:
         camera_noise="" if cfg.camera_noise is None else str(cfg.camera_noise),
         bin_noise="" if cfg.bin_noise is None else str(cfg.bin_noise),
     )
-    done = {
-        r["views"]: parse_row(r)
-        for r in read_rows(out / "eval_subsets.csv")
-        if cfg.video == 0 and all(r.get(k) == v for k, v in same.items())
-    }
     names = ["state" if tcfg.encoder in PRIVILEGED_ENCODERS else "+".join(sub) for sub in subsets]
+    stored = read_rows(out / "eval_subsets.csv")
+
+    def settings_match(r: dict[str, str]) -> bool:
+        return all(r.get(k) == v for k, v in same.items())
+
+    done = {r["views"]: parse_row(r) for r in stored if cfg.video == 0 and settings_match(r)}
+    # rows of other settings (or of subsets not evaluated now) stay as they are: a row is keyed by
+    # its subset and settings, and only this evaluation's own cells are written again
+    kept = [r for r in stored if not (settings_match(r) and r["views"] in names)]
     if done:
         print(
             f"reusing {sum(n in done for n in names)} finished cell(s) of {out / 'eval_subsets.csv'} (same checkpoint, seed, episodes and CEM)"
@@ -205,7 +232,9 @@ def run(cfg: EvalConfig) -> list[dict]:
     rows: list[dict] = []
 
     def save() -> None:  # after every cell: a killed evaluation keeps what it finished
-        atomic_write_csv(out / "eval_subsets.csv", rows + [done[n] for n in names[len(rows) :] if n in done])
+        table = kept + rows + [done[n] for n in names[len(rows) :] if n in done]
+        fields = list(dict.fromkeys(k for r in table for k in r))
+        atomic_write_csv(out / "eval_subsets.csv", table, fields)
 
     drift = {
         k: v for k, v in (("camera_noise", cfg.camera_noise), ("bin_noise", cfg.bin_noise)) if v is not None

@@ -14,8 +14,6 @@ the stacking tasks), and writes ``table.md``, ``table.csv`` (one row per run and
 
 from __future__ import annotations
 
-import csv
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -92,23 +90,44 @@ def subset_columns() -> list[str]:
 
 
 def read_run(run: Path) -> tuple[str, str, dict[str, Cell]]:
-    """``(task, encoder, cells by subset)`` of an evaluated run folder."""
-    cfg_path, csv_path = run / "config.json", run / "eval_subsets.csv"
-    if not cfg_path.exists():
-        raise FileNotFoundError(f"{run} holds no config.json; pass run folders written by mv-train")
+    """``(task, encoder, cells by subset)`` of an evaluated run folder. Where ``eval_subsets.csv``
+    holds several rows of a subset (``mv-eval`` keeps every setting it evaluated), the cell is
+    :func:`pick_row`'s."""
+    from mv_maniskill.agents.run import read_config_json
+    from mv_maniskill.cli.evaluate import read_rows
+
+    csv_path = run / "eval_subsets.csv"
+    cfg = read_config_json(run / "config.json", required=("task", "encoder"))
     if not csv_path.exists():
         raise FileNotFoundError(f"{run} holds no eval_subsets.csv; evaluate it first: mv-eval --run {run}")
-    cfg = json.loads(cfg_path.read_text())
+    by_views: dict[str, list[dict[str, str]]] = {}
+    for r in read_rows(csv_path):
+        by_views.setdefault(r["views"], []).append(r)
     cells = {}
-    with open(csv_path, newline="") as f:
-        for r in csv.DictReader(f):
-            try:
-                cells[r["views"]] = Cell(
-                    float(r["success"]), float(r["wilson_low"]), float(r["wilson_high"]), int(r["episodes"])
-                )
-            except (KeyError, ValueError) as e:
-                raise ValueError(f"{csv_path} is not an mv-eval table ({e})") from None
+    for views, rows in by_views.items():
+        r = pick_row(rows)
+        try:
+            cells[views] = Cell(
+                float(r["success"]), float(r["wilson_low"]), float(r["wilson_high"]), int(r["episodes"])
+            )
+        except ValueError as e:
+            raise ValueError(f"{csv_path} is not an mv-eval table ({e})") from None
     return cfg["task"], cfg["encoder"], cells
+
+
+def pick_row(rows: list[dict[str, str]]) -> dict[str, str]:
+    """The row of one subset a table shows: at the training's camera and bin noise, with the most
+    episodes; the last written among equals (a run evaluated again after more training)."""
+
+    def rank(k_r: tuple[int, dict[str, str]]) -> tuple:
+        k, r = k_r
+        return (
+            not r.get("camera_noise") and not r.get("bin_noise"),
+            int(r["episodes"]) if r["episodes"].isdigit() else 0,
+            k,
+        )
+
+    return max(enumerate(rows), key=rank)[1]
 
 
 def build(cfg: TableConfig) -> tuple[str, list[dict]]:
@@ -197,10 +216,17 @@ def plot(rows: list[dict], path: Path, title: str) -> None:
 
 
 def run(cfg: TableConfig) -> str:
-    from mv_maniskill.data import atomic_write_csv, atomic_write_text
+    from mv_maniskill.data import FolderLock
 
     text, rows = build(cfg)
-    cfg.out.mkdir(parents=True, exist_ok=True)
+    with FolderLock(cfg.out):
+        return _write(cfg, text, rows)
+
+
+def _write(cfg: TableConfig, text: str, rows: list[dict]) -> str:
+    """The table's files, as the one writer of ``cfg.out``."""
+    from mv_maniskill.data import atomic_write_csv, atomic_write_text
+
     atomic_write_text(cfg.out / "table.md", text)
     fields = ["row", "run", "encoder", "views", "episodes", "success", "wilson_low", "wilson_high"]
     atomic_write_csv(cfg.out / "table.csv", rows, fields)

@@ -31,8 +31,10 @@ def main(argv: list[str] | None = None) -> int:
         made.append(trainer)
         try:
             last = trainer.run()
-        finally:
-            trainer.close()
+        except BaseException:
+            trainer.close(discard=True)  # a run stopped before its first checkpoint leaves nothing
+            raise
+        trainer.close()
         summary = {
             "run_dir": str(trainer.run_dir),
             "env_steps": trainer.env_steps,
@@ -41,8 +43,10 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps({**summary, **last}))
 
     def interrupted() -> str:
-        if not made:
-            return "interrupted before the run folder was made"
+        if not made or made[0].discarded:
+            return "interrupted before the first checkpoint, so nothing was kept; start again with the same command"
+        if not made[0].folder.has_checkpoint():
+            return f"interrupted before the first checkpoint; start {made[0].run_dir} again with the same command"
         return (
             f"interrupted; resume from the last checkpoint with --resume {made[0].run_dir} (the same flags)"
         )
