@@ -47,6 +47,8 @@ def camera_matrices(env) -> tuple[np.ndarray, np.ndarray]:
     """Intrinsics (V, 3, 3) and world-to-camera extrinsics (V, 3, 4) of the cameras of one reset env
     (sub-scene 0), in the env's camera order."""
     u = env.unwrapped
+    if hasattr(u, "camera_poses_now"):  # a state-mode env moves its camera mounts only when asked
+        u.camera_poses_now()
     ks, es = [], []
     for name in u.cameras:
         cam = u._sensors[name].camera

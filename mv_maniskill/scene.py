@@ -91,11 +91,92 @@ def set_actor_color(actor: Actor, colors: torch.Tensor, env_idx=None) -> None:
     material would recolour every env at once.
     """
     objs = actor._objs if env_idx is None else [actor._objs[int(i)] for i in env_idx]
-    for obj, c in zip(objs, colors.cpu().numpy(), strict=True):
+    colors = (
+        colors.cpu().numpy() if isinstance(colors, torch.Tensor) else np.asarray(colors, dtype=np.float32)
+    )
+    for obj, c in zip(objs, colors, strict=True):
         comp = obj.find_component_by_type(sapien.render.RenderBodyComponent)
         for shape in comp.render_shapes:
             for part in shape.parts if hasattr(shape, "parts") else [shape]:
                 part.material.base_color = c.tolist()
+
+
+# --------------------------------------------------------------------------- reading the simulation
+# ManiSkill's per-object properties (``actor.pose``, ``actor.linear_velocity``, the pairwise contact
+# forces) each cost tens of microseconds of wrapping on the CPU backend, and the success tests read
+# several objects on every step. These read several objects at once: on the CPU from SAPIEN's own
+# numpy values into one tensor (the same float32 numbers ManiSkill's properties hold), on the GPU
+# through ManiSkill's batched properties as before.
+
+
+def actor_positions(actors) -> torch.Tensor:
+    """(N, K, 3) world positions of ``actors`` (K of them), equal to
+    ``torch.stack([a.pose.p for a in actors], dim=1)``."""
+    if actors[0].scene.gpu_sim_enabled:
+        return torch.stack([a.pose.p for a in actors], dim=1)
+    p = np.array([[obj.pose.p for obj in a._objs] for a in actors], dtype=np.float32)  # (K, N, 3)
+    return torch.from_numpy(np.ascontiguousarray(p.transpose(1, 0, 2))).to(actors[0].device)
+
+
+def actor_pose(actor) -> Pose:
+    """The batched pose of ``actor``, equal to ``actor.pose``."""
+    if actor.scene.gpu_sim_enabled:
+        return actor.pose
+    raw = np.array([np.concatenate([obj.pose.p, obj.pose.q]) for obj in actor._objs], dtype=np.float32)
+    return Pose(raw_pose=torch.from_numpy(raw).to(actor.device))
+
+
+def link_position(link) -> torch.Tensor:
+    """(N, 3) world position of an articulation ``link``, equal to ``link.pose.p``."""
+    if link.scene.gpu_sim_enabled:
+        return link.pose.p
+    p = np.array([obj.entity_pose.p for obj in link._objs], dtype=np.float32)
+    return torch.from_numpy(p).to(link.device)
+
+
+def actor_speeds(actors) -> tuple[torch.Tensor, torch.Tensor]:
+    """(N, K) linear and (N, K) angular speed of each of ``actors``: the norms
+    ``torch.linalg.norm(a.linear_velocity, axis=1)`` (and angular) that ``Actor.is_static`` takes."""
+    if actors[0].scene.gpu_sim_enabled:
+        lin = torch.stack([a.linear_velocity for a in actors], dim=1)
+        ang = torch.stack([a.angular_velocity for a in actors], dim=1)
+    else:
+        dev = actors[0].device
+        lin = np.array([[b.linear_velocity for b in a._bodies] for a in actors], dtype=np.float32)
+        ang = np.array([[b.angular_velocity for b in a._bodies] for a in actors], dtype=np.float32)
+        lin = torch.from_numpy(np.ascontiguousarray(lin.transpose(1, 0, 2))).to(dev)
+        ang = torch.from_numpy(np.ascontiguousarray(ang.transpose(1, 0, 2))).to(dev)
+    return torch.linalg.norm(lin, axis=-1), torch.linalg.norm(ang, axis=-1)
+
+
+def contact_force_norms(scene, pairs) -> torch.Tensor:
+    """(N, P) magnitude (N) of the contact force between each pair ``(a, b)`` of actors or links in
+    ``pairs``: ``torch.linalg.norm(scene.get_pairwise_contact_forces(a, b), dim=-1)`` for every pair,
+    which on the CPU backend walks the scene's whole contact list once per pair; here once for all
+    pairs, summing each pair's impulses in the same order and precision as ManiSkill
+    (``sapien_utils.compute_total_impulse``). The GPU backend uses ManiSkill's pair queries."""
+    if scene.gpu_sim_enabled:
+        return torch.stack(
+            [torch.linalg.norm(scene.get_pairwise_contact_forces(a, b), dim=-1) for a, b in pairs], dim=1
+        )
+    index: dict = {}
+    for k, (a, b) in enumerate(pairs):
+        ea, eb = a._bodies[0].entity, b._bodies[0].entity
+        index.setdefault(ea, {}).setdefault(eb, []).append((k, 1))
+        index.setdefault(eb, {}).setdefault(ea, []).append((k, -1))
+    total = np.zeros((len(pairs), 3))  # float64, as compute_total_impulse accumulates
+    for contact in scene.px.get_contacts():
+        hits = index.get(contact.bodies[0].entity)
+        hits = hits.get(contact.bodies[1].entity) if hits is not None else None
+        if hits:
+            impulse = np.sum([point.impulse for point in contact.points], axis=0)
+            for k, sign in hits:
+                # ManiSkill matches (a, b) before (b, a): a pair of one body with itself counts as (a, b)
+                if sign == -1 and contact.bodies[0].entity is contact.bodies[1].entity:
+                    continue
+                total[k] += impulse * sign
+    force = torch.tensor(total).to(torch.float32) / scene.px.timestep  # to_tensor's float64 -> float32
+    return torch.linalg.norm(force, dim=-1)[None, :]
 
 
 def rand_rows(generators, shape, device=None) -> torch.Tensor:
@@ -104,7 +185,7 @@ def rand_rows(generators, shape, device=None) -> torch.Tensor:
     then moved to ``device``. A row does not depend on the other rows, nor on how many there are."""
     shape = tuple(shape)
     rows = [torch.rand(shape, generator=g, device=g.device) for g in generators]
-    out = torch.stack(rows) if rows else torch.zeros((0, *shape))
+    out = rows[0][None] if len(rows) == 1 else torch.stack(rows) if rows else torch.zeros((0, *shape))
     return out if device is None else out.to(device)
 
 
@@ -224,6 +305,7 @@ def _draw_layout(bin_xy, half_sizes, lims, margin, tries, occupied, draw, rows):
     m = len(rows)
     placed = list(occupied)
     bad = torch.full((m,), -1, dtype=torch.long, device=bin_xy.device)
+    every = torch.arange(m, device=bin_xy.device)
     out = []
     for j, (h, lim) in enumerate(zip(half_sizes, lims)):
         cand = (draw(rows, tries) * 2 - 1) * lim + bin_xy[:, None, :]
@@ -233,7 +315,7 @@ def _draw_layout(bin_xy, half_sizes, lims, margin, tries, occupied, draw, rows):
             ok &= gap >= h + ph + margin
         bad = torch.where((bad < 0) & ~ok.any(dim=1), j, bad)
         first = ok.float().argmax(dim=1)
-        xy = cand[torch.arange(m, device=bin_xy.device), first]
+        xy = cand[every, first]
         placed.append((xy, h))
         out.append(xy)
     return torch.stack(out, dim=1), bad
@@ -278,7 +360,7 @@ def place_objects(
         raise ValueError(f"env_idx has {len(env_idx)} entries for {b} bins")
     lims = _object_limits(half_sizes, wall_margin)
     if fallback:  # a grid that breaks the margins is the setting's error: raise at once, not on a jam
-        fallback_layout(half_sizes, margin, wall_margin)
+        _fallback_offsets(tuple(float(h) for h in half_sizes), float(margin), float(wall_margin))
     occupied = list(occupied or [])
     xy = torch.zeros(b, n, 2, dtype=bin_xy.dtype, device=dev)
     layouts = torch.zeros(b, dtype=torch.long, device=dev)
@@ -286,9 +368,18 @@ def place_objects(
     if n == 0:
         return Placement(xy, layouts, fell)
     rows = torch.arange(b, device=dev)
-    for _ in range(attempts):
+    for attempt in range(attempts):
+        # the first layout is every row's: the inputs as they are, not gathered copies of them
+        every = attempt == 0
         got, bad = _draw_layout(
-            bin_xy[rows], half_sizes, lims, margin, tries, [(o[rows], h) for o, h in occupied], draw, rows
+            bin_xy if every else bin_xy[rows],
+            half_sizes,
+            lims,
+            margin,
+            tries,
+            [(o if every else o[rows], h) for o, h in occupied],
+            draw,
+            rows,
         )
         xy[rows] = got
         layouts[rows] += 1

@@ -11,6 +11,7 @@ from mv_maniskill.framing import framing_over_seeds
 SEEDS = range(50)
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("resolution,min_px", [(64, 4.0), (128, 8.0)])
 def test_bins_fill_the_views_and_blocks_are_big_enough(resolution, min_px):
     stats = framing_over_seeds("MVStackLarge-v1", SEEDS, resolution)

@@ -136,7 +136,10 @@ class KukaIiwa14Gripper(BaseAgent):
 
     @property
     def tcp_pos(self) -> torch.Tensor:
-        return self.tcp.pose.p
+        """(N, 3) world position of the tool centre point (``tcp.pose.p``, read in one go)."""
+        from ..scene import link_position
+
+        return link_position(self.tcp)
 
     @property
     def tcp_pose(self):
@@ -154,6 +157,12 @@ class KukaIiwa14Gripper(BaseAgent):
 
     def is_grasping(self, obj, min_force: float = 0.5) -> torch.Tensor:
         """(N,) bool: both fingers push on ``obj`` with at least ``min_force`` newtons."""
-        lf = torch.linalg.norm(self.scene.get_pairwise_contact_forces(self.finger1_link, obj), dim=-1)
-        rf = torch.linalg.norm(self.scene.get_pairwise_contact_forces(self.finger2_link, obj), dim=-1)
-        return (lf >= min_force) & (rf >= min_force)
+        return self.grasping([obj], min_force)[:, 0]
+
+    def grasping(self, objs, min_force: float = 0.5) -> torch.Tensor:
+        """(N, K) bool: :meth:`is_grasping` of each of ``objs``, from one pass over the contacts."""
+        from ..scene import contact_force_norms
+
+        pairs = [(finger, obj) for obj in objs for finger in (self.finger1_link, self.finger2_link)]
+        f = contact_force_norms(self.scene, pairs).reshape(-1, len(objs), 2)
+        return (f[..., 0] >= min_force) & (f[..., 1] >= min_force)

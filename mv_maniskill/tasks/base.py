@@ -6,6 +6,7 @@ Tasks subclass :class:`MVBinEnv` and add their objects (``_load_task``), their r
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any
 
 import numpy as np
@@ -116,6 +117,9 @@ class MVBinEnv(BaseEnv):
         self.placement_fallbacks = None
         self._episode_generators = None
         self.block_color_idx = None
+        self._home_qpos = None
+        self._action_bounds = None
+        self._camera_poses_pending = False
         # enhanced determinism: an unseeded reset after a seeded one draws its episode seed from the
         # seeded main RNG, so reset(seed=s); reset() is reproducible (Gymnasium's contract)
         super().__init__(
@@ -207,64 +211,103 @@ class MVBinEnv(BaseEnv):
         return super().reset(seed=seed, options=options)
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
-        with torch.device(self.device):
-            b = len(env_idx)
-            qpos = torch.tensor(self.agent.keyframes["home"].qpos, dtype=torch.float32)
-            self.agent.robot.set_qpos(qpos.expand(b, -1))
-            self.agent.robot.set_pose(Pose.create_from_pq(p=torch.zeros(b, 3)))
-            # every random number of the episode comes from the env's own generator (episode_draws):
-            # not from torch's global RNG, which ManiSkill seeds from env 0's episode seed alone
-            recolorable = getattr(self, "_recolorable", [])
-            rngs = [self._batched_episode_rng[i] for i in env_idx.tolist()]
-            picks, gens = episode_draws(rngs, [len(c) for _, c in recolorable])
-            if self._episode_generators is None:
-                self._episode_generators = [None] * self.num_envs
-            for i, g in zip(env_idx.tolist(), gens):
-                self._episode_generators[i] = g
-            # bins: uniform position noise per env
-            if not hasattr(self, "bin_poses"):
-                self.bin_poses = {n: torch.zeros(self.num_envs, 3) for n in self.bins}
-            for name, actor in self.bins.items():
-                p = torch.tensor(sc.BIN_CENTERS[name]) + sc.sample_bin_offsets(b, self.bin_noise, gens)
-                self.bin_poses[name][env_idx] = p
-                actor.set_pose(Pose.create_from_pq(p=p))
-            # cameras: uniform noise (std camera_noise) on eye, target and up
-            if not hasattr(self, "camera_params"):
-                self.camera_params = self._nominal_cameras.expand(self.num_envs, -1, -1).clone()
-            # noise is drawn for all of the task's cameras, whichever of them this env renders, so that
-            # an episode's scene (bins, blocks, demonstrator's errors: the draws that follow) is the
-            # same for every camera subset: seed i with only the shoulder view is seed i with all three
-            noise = sc.camera_param_noise(b, len(itf.CAMERAS), self.camera_noise, gens)
-            params = self._nominal_cameras[None] + noise[:, itf.camera_indices(self.cameras)]
-            self.camera_params[env_idx] = params
-            for k, name in enumerate(self.cameras):
-                self.camera_mounts[name].set_pose(
-                    sc.look_at_pose(params[:, k, 0:3], params[:, k, 3:6], params[:, k, 6:9])
-                )
-            # block colours, per env and per episode. On the GPU backend this writes the same per-env
-            # render materials as on the CPU (each env's block is its own actor); that the batched
-            # renderer of ManiSkill 3.0.1 / SAPIEN shows a material changed after the scene was built
-            # has not been checked on a GPU yet (scripts/gpu_smoke.py's colour check will tell). If it
-            # does not, the GPU shows the first episode's colours (the build-time draw, which equals it)
-            # for good, while block_color_idx still holds the drawn ones.
-            if self.block_color_idx is None or self.block_color_idx.shape[1] != len(recolorable):
-                self.block_color_idx = torch.zeros(self.num_envs, len(recolorable), dtype=torch.long)
-            self.block_color_idx[env_idx] = torch.as_tensor(picks, device=self.device)
-            for k, (actor, colors) in enumerate(recolorable):
-                sc.set_actor_color(actor, torch.tensor(colors)[torch.as_tensor(picks[:, k])], env_idx)
-            if self._paper_gripper_closed is None:
-                self._paper_gripper_closed = torch.zeros(self.num_envs, dtype=torch.bool)
-                self._terminate_cmd = torch.zeros(self.num_envs, dtype=torch.bool)
-            self._paper_gripper_closed[env_idx] = False
-            self._terminate_cmd[env_idx] = False
-            if self._placement_fallback is None:
-                self._placement_fallback = torch.zeros(self.num_envs, dtype=torch.bool)
-                self.placement_fallbacks = torch.zeros(self.num_envs, dtype=torch.long)
-            self._placement_fallback[env_idx] = False
-            self._initialize_task(env_idx, options)
+        # torch.device(...) routes every torch call through a Python TorchFunctionMode (about 700 calls
+        # a reset, a third of its time on one core); on the CPU the default device is the CPU anyway
+        on_cpu = self.device.type == "cpu" and torch.get_default_device().type == "cpu"
+        with contextlib.nullcontext() if on_cpu else torch.device(self.device):
+            self._initialize_episode_on_device(env_idx, options)
+
+    def _initialize_episode_on_device(self, env_idx: torch.Tensor, options: dict):
+        b = len(env_idx)
+        if self._home_qpos is None:
+            self._home_qpos = torch.tensor(self.agent.keyframes["home"].qpos, dtype=torch.float32)
+        self.agent.robot.set_qpos(self._home_qpos.expand(b, -1))
+        self.agent.robot.set_pose(Pose.create_from_pq(p=torch.zeros(b, 3)))
+        # every random number of the episode comes from the env's own generator (episode_draws):
+        # not from torch's global RNG, which ManiSkill seeds from env 0's episode seed alone
+        recolorable = getattr(self, "_recolorable", [])
+        rngs = [self._batched_episode_rng[i] for i in env_idx.tolist()]
+        picks, gens = episode_draws(rngs, [len(c) for _, c in recolorable])
+        if self._episode_generators is None:
+            self._episode_generators = [None] * self.num_envs
+        for i, g in zip(env_idx.tolist(), gens):
+            self._episode_generators[i] = g
+        # bins: uniform position noise per env
+        if not hasattr(self, "bin_poses"):
+            self.bin_poses = {n: torch.zeros(self.num_envs, 3) for n in self.bins}
+        for name, actor in self.bins.items():
+            p = torch.tensor(sc.BIN_CENTERS[name]) + sc.sample_bin_offsets(b, self.bin_noise, gens)
+            self.bin_poses[name][env_idx] = p
+            actor.set_pose(Pose.create_from_pq(p=p))
+        # cameras: uniform noise (std camera_noise) on eye, target and up
+        if not hasattr(self, "camera_params"):
+            self.camera_params = self._nominal_cameras.expand(self.num_envs, -1, -1).clone()
+        # noise is drawn for all of the task's cameras, whichever of them this env renders, so that
+        # an episode's scene (bins, blocks, demonstrator's errors: the draws that follow) is the
+        # same for every camera subset: seed i with only the shoulder view is seed i with all three
+        noise = sc.camera_param_noise(b, len(itf.CAMERAS), self.camera_noise, gens)
+        params = self._nominal_cameras[None] + noise[:, itf.camera_indices(self.cameras)]
+        self.camera_params[env_idx] = params
+        if self._obs_mode in ("state", "state_dict", "none") and not self.gpu_sim_enabled:
+            # nothing renders the cameras in these modes, step by step: the mounts move when something
+            # does (_get_obs_sensor_data, get_sensor_params, capture_sensor_data)
+            self._camera_poses_pending = True
+        else:
+            self._set_camera_poses(env_idx)
+        # block colours, per env and per episode. On the GPU backend this writes the same per-env
+        # render materials as on the CPU (each env's block is its own actor); that the batched
+        # renderer of ManiSkill 3.0.1 / SAPIEN shows a material changed after the scene was built
+        # has not been checked on a GPU yet (scripts/gpu_smoke.py's colour check will tell). If it
+        # does not, the GPU shows the first episode's colours (the build-time draw, which equals it)
+        # for good, while block_color_idx still holds the drawn ones.
+        if self.block_color_idx is None or self.block_color_idx.shape[1] != len(recolorable):
+            self.block_color_idx = torch.zeros(self.num_envs, len(recolorable), dtype=torch.long)
+        self.block_color_idx[env_idx] = torch.as_tensor(picks, device=self.device)
+        for k, (actor, colors) in enumerate(recolorable):
+            sc.set_actor_color(actor, np.asarray(colors, dtype=np.float32)[picks[:, k]], env_idx)
+        if self._paper_gripper_closed is None:
+            self._paper_gripper_closed = torch.zeros(self.num_envs, dtype=torch.bool)
+            self._terminate_cmd = torch.zeros(self.num_envs, dtype=torch.bool)
+        self._paper_gripper_closed[env_idx] = False
+        self._terminate_cmd[env_idx] = False
+        if self._placement_fallback is None:
+            self._placement_fallback = torch.zeros(self.num_envs, dtype=torch.bool)
+            self.placement_fallbacks = torch.zeros(self.num_envs, dtype=torch.long)
+        self._placement_fallback[env_idx] = False
+        self._initialize_task(env_idx, options)
+
+    def _set_camera_poses(self, env_idx: torch.Tensor) -> None:
+        """Move the camera mounts of envs ``env_idx`` to the poses of their ``camera_params``: every
+        camera of every env in one batched call (row by row the same numbers as one call per camera)."""
+        flat = self.camera_params[env_idx].reshape(-1, 9)
+        poses = sc.look_at_pose(flat[:, 0:3], flat[:, 3:6], flat[:, 6:9]).raw_pose.reshape(
+            len(env_idx), -1, 7
+        )
+        for k, name in enumerate(self.cameras):
+            self.camera_mounts[name].set_pose(Pose.create(poses[:, k]))
+        self._camera_poses_pending = False
+
+    def camera_poses_now(self) -> None:
+        """Bring the camera mounts to this episode's camera poses if they still wait (the state
+        observation modes move them only when a camera is rendered or its parameters are read)."""
+        if self._camera_poses_pending:
+            self._set_camera_poses(torch.arange(self.num_envs, device=self.device))
+
+    def _get_obs_sensor_data(self, apply_texture_transforms: bool = True) -> dict:
+        self.camera_poses_now()
+        return super()._get_obs_sensor_data(apply_texture_transforms)
+
+    def get_sensor_params(self) -> dict:
+        self.camera_poses_now()
+        return super().get_sensor_params()
+
+    def capture_sensor_data(self):
+        self.camera_poses_now()
+        return super().capture_sensor_data()
 
     def _initialize_task(self, env_idx: torch.Tensor, options: dict) -> None:
-        """Place the task's objects (runs under ``torch.device(self.device)``)."""
+        """Place the task's objects (with the env's device as torch's default device: under
+        ``torch.device(self.device)`` off the CPU)."""
 
     # ------------------------------------------------------------------ placement
     placement_fallbacks: torch.Tensor | None
@@ -341,21 +384,25 @@ class MVBinEnv(BaseEnv):
 
     def released_and_still(self, blocks: list[Actor]) -> torch.Tensor:
         """(N, K) bool: each block is not held by the gripper and is at rest (a placed block has settled)."""
-        return torch.stack(
-            [~self.agent.is_grasping(blk) & blk.is_static(lin_thresh=0.05, ang_thresh=1.0) for blk in blocks],
-            dim=1,
-        )
+        lin, ang = sc.actor_speeds(blocks)
+        return ~self.agent.grasping(blocks) & (lin <= 0.05) & (ang <= 1.0)  # Actor.is_static(0.05, 1.0)
 
     def on_top_of(self, block: Actor, half: float) -> torch.Tensor:
         """(N, 3) where a cube of half edge ``half`` rests centred on top of ``block`` (same size)."""
-        p = block.pose.p.clone()
+        p = sc.actor_positions([block])[:, 0]
         p[:, 2] += 2 * half
         return p
 
     def stacked_in_bin(self, blocks: list[Actor], half: float, name: str = "left") -> torch.Tensor:
         """(N,) bool: two of ``blocks`` are in bin ``name``, one resting on its floor and one on top of it,
         the top one released (not held by the gripper) and at rest."""
-        p = torch.stack([blk.pose.p for blk in blocks], dim=1)  # (N, K, 3)
+        return self.stack_test(blocks, half, name)[0]
+
+    def stack_test(
+        self, blocks: list[Actor], half: float, name: str = "left"
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(:meth:`stacked_in_bin`, (N, K) bool: each block is in bin ``name``), from one read of the blocks."""
+        p = sc.actor_positions(blocks)  # (N, K, 3)
         inside = self.in_bin(p, name)
         floor = self.bin_poses[name][:, None, 2]
         on_floor = (p[..., 2] - floor - half).abs() < 0.01
@@ -363,7 +410,7 @@ class MVBinEnv(BaseEnv):
         above = ((d[..., 2] - 2 * half).abs() < 0.012) & (d[..., :2].abs().amax(dim=-1) < half)
         free = self.released_and_still(blocks)
         pair = above & (inside & on_floor)[:, :, None] & (inside & free)[:, None, :]
-        return pair.flatten(1).any(dim=1)
+        return pair.flatten(1).any(dim=1), inside
 
     # ------------------------------------------------------------------ observation
     def gripper_closed(self) -> torch.Tensor:
@@ -406,8 +453,12 @@ class MVBinEnv(BaseEnv):
             raise ValueError(
                 "action contains NaN or inf; every entry of [dx, dy, dz, open, close, terminate] must be finite"
             )
-        low = torch.tensor(itf.ACTION_LOW, device=self.device)
-        high = torch.tensor(itf.ACTION_HIGH, device=self.device)
+        if self._action_bounds is None:  # made once: four tensors a step cost more than the clipping
+            self._action_bounds = tuple(
+                torch.tensor(v, device=self.device)
+                for v in (itf.ACTION_LOW, itf.ACTION_HIGH, sc.WORKSPACE_LOW, sc.WORKSPACE_HIGH)
+            )
+        low, high, lo, hi = self._action_bounds
         a = torch.maximum(torch.minimum(a, high), low)
         opn, cls, term = a[:, itf.OPEN] > 0.5, a[:, itf.CLOSE] > 0.5, a[:, itf.TERMINATE] > 0.5
         closed = self._paper_gripper_closed
@@ -417,8 +468,6 @@ class MVBinEnv(BaseEnv):
         self._terminate_cmd = term
         delta = a[:, :3] * self.max_step * (~term).float()[:, None]
         tcp = self.agent.tcp_pos
-        lo = torch.tensor(sc.WORKSPACE_LOW, device=self.device)
-        hi = torch.tensor(sc.WORKSPACE_HIGH, device=self.device)
         delta = torch.maximum(torch.minimum(tcp + delta, hi), lo) - tcp
         grip = torch.where(closed, -1.0, 1.0)[:, None]
         return torch.cat([delta, grip], dim=1)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sapien
 import torch
+from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from mani_skill.utils.structs.actor import Actor
 from mani_skill.utils.structs.pose import Pose
 
@@ -127,31 +128,32 @@ class MVInsertionEnv(MVBinEnv):
 
     # ------------------------------------------------------------------ success
     def _block_positions(self) -> torch.Tensor:
-        return torch.stack([blk.pose.p for blk in self.blocks], dim=1)  # (N, 3, 3)
+        return sc.actor_positions(self.blocks)  # (N, 3, 3)
 
-    def _in_fixture_frame(self, pos: torch.Tensor) -> torch.Tensor:
-        """(N, K, 3) positions ``pos`` (N, K, 3) in the fixture's frame."""
-        inv = self.fixture.pose.inv()
-        rot = inv.to_transformation_matrix()[:, :3, :3]  # (N, 3, 3)
+    def _in_fixture_frame(self, pos: torch.Tensor, pose: Pose | None = None) -> torch.Tensor:
+        """(N, K, 3) positions ``pos`` (N, K, 3) in the frame of the fixture (at ``pose``, default its pose now)."""
+        inv = (sc.actor_pose(self.fixture) if pose is None else pose).inv()
+        rot = quaternion_to_matrix(inv.q)  # (N, 3, 3), as inv.to_transformation_matrix()[:, :3, :3]
         return torch.einsum("nij,nkj->nki", rot, pos) + inv.p[:, None, :]
 
-    def fixture_in_left_bin(self) -> torch.Tensor:
-        """(N,) bool: the fixture stands upright on the left bin's floor, inside its walls."""
-        p = self.fixture.pose.p
-        rot = self.fixture.pose.to_transformation_matrix()[:, :3, :3]
+    def fixture_in_left_bin(self, pose: Pose | None = None) -> torch.Tensor:
+        """(N,) bool: the fixture (at ``pose``, default its pose now) stands upright on the left bin's
+        floor, inside its walls."""
+        pose = sc.actor_pose(self.fixture) if pose is None else pose
+        p = pose.p
+        rot = quaternion_to_matrix(pose.q)
         upright = rot[:, 2, 2] > 0.98  # the fixture's z axis within about 11 degrees of vertical
-        on_floor = (
-            p[:, 2] - self.bin_floor_z("left", torch.arange(self.num_envs, device=self.device))
-        ).abs() < 0.01
+        on_floor = (p[:, 2] - self.bin_poses["left"][:, 2]).abs() < 0.01
         return self.in_bin(p, "left") & upright & on_floor
 
     def evaluate(self) -> dict:
-        rel = self._in_fixture_frame(self._block_positions())
+        pose = sc.actor_pose(self.fixture)  # read once for the whole test
+        rel = self._in_fixture_frame(self._block_positions(), pose)
         seated_height = BASE + HALF
         in_middle = (rel[..., 0].abs() < SEAT_TOL_XY) & (rel[..., 1].abs() < SEAT_TOL_XY)
         seated = in_middle & ((rel[..., 2] - seated_height).abs() < SEAT_TOL_Z)
         free = self.released_and_still(self.blocks)
-        fixture_ok = self.fixture_in_left_bin()
+        fixture_ok = self.fixture_in_left_bin(pose)
         block_seated = (seated & free).any(dim=1)
         return dict(
             success=fixture_ok & block_seated,
@@ -164,13 +166,13 @@ class MVInsertionEnv(MVBinEnv):
     def slot_position(self) -> torch.Tensor:
         """(N, 3) world position of a block's centre when seated in the middle slot."""
         local = torch.tensor([0.0, 0.0, BASE + HALF], device=self.device).expand(self.num_envs, 1, 3)
-        pose = self.fixture.pose
-        rot = pose.to_transformation_matrix()[:, :3, :3]
+        pose = sc.actor_pose(self.fixture)
+        rot = quaternion_to_matrix(pose.q)
         return torch.einsum("nij,nkj->nki", rot, local)[:, 0] + pose.p
 
     def privileged_state(self):
         return dict(
             tcp_pos=self.agent.tcp_pos,
             blocks_pos=self._block_positions().flatten(1),
-            fixture_pos=self.fixture.pose.p,
+            fixture_pos=sc.actor_positions([self.fixture])[:, 0],
         )

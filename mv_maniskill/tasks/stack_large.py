@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from mani_skill.utils.structs.pose import Pose
 
+from .. import scene as sc
 from .base import MVBinEnv
 from .registry import register_task
 
@@ -44,12 +45,9 @@ class MVStackLargeEnv(MVBinEnv):
             )
 
     def evaluate(self) -> dict:
-        stacked = self.stacked_in_bin(self.blocks, HALF, "left")
-        return dict(success=stacked, right_block_in_left_bin=self.in_bin(self.right_block.pose.p, "left"))
+        stacked, inside = self.stack_test(self.blocks, HALF, "left")  # blocks: [right_block, left_block]
+        return dict(success=stacked, right_block_in_left_bin=inside[:, 0])
 
     def privileged_state(self):
-        return dict(
-            tcp_pos=self.agent.tcp_pos,
-            right_block_pos=self.right_block.pose.p,
-            left_block_pos=self.left_block.pose.p,
-        )
+        p = sc.actor_positions([self.right_block, self.left_block])
+        return dict(tcp_pos=self.agent.tcp_pos, right_block_pos=p[:, 0], left_block_pos=p[:, 1])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from mani_skill.utils.structs.pose import Pose
 
+from .. import scene as sc
 from .base import MVBinEnv
 from .registry import register_task
 
@@ -63,16 +64,16 @@ class MVStackSmallEnv(MVBinEnv):
                 actor.set_pose(Pose.create_from_pq(p=torch.cat([xy[:, k], z], dim=1), q=q))
 
     def _right_positions(self) -> torch.Tensor:
-        return torch.stack([blk.pose.p for blk in self.right_blocks], dim=1)  # (N, 6, 3)
+        return sc.actor_positions(self.right_blocks)  # (N, 6, 3)
 
     def evaluate(self) -> dict:
-        stacked = self.stacked_in_bin(self.blocks, HALF, "left")
-        moved = self.in_bin(self._right_positions(), "left").any(dim=1)
+        stacked, inside = self.stack_test(self.blocks, HALF, "left")  # blocks: [*right_blocks, left_block]
+        moved = inside[:, :NUM_RIGHT].any(dim=1)
         return dict(success=stacked, right_block_in_left_bin=moved)
 
     def privileged_state(self):
         return dict(
             tcp_pos=self.agent.tcp_pos,
             right_blocks_pos=self._right_positions().flatten(1),
-            left_block_pos=self.left_block.pose.p,
+            left_block_pos=sc.actor_positions([self.left_block])[:, 0],
         )
