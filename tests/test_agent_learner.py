@@ -16,6 +16,7 @@ from mv_maniskill.agents import (
 )
 from mv_maniskill.agents.collect import QPolicy
 from mv_maniskill.agents.networks import obs_to_tensors
+from mv_maniskill.agents.run import plain_state
 from mv_maniskill.synthetic import record_demos
 
 VIEWS = ("shoulder", "left", "right")
@@ -40,10 +41,11 @@ def make(seed: int, demos) -> tuple[Learner, EpisodeReplay]:
 
 
 def roundtrip(obj):
+    """``obj`` through a file as a checkpoint holds it: plain data, loaded with weights_only=True."""
     buf = io.BytesIO()
-    torch.save(obj, buf)
+    torch.save(plain_state(obj), buf)
     buf.seek(0)
-    return torch.load(buf, weights_only=False)
+    return torch.load(buf, weights_only=True)
 
 
 def test_resume_gives_identical_weights(tmp_path):
@@ -202,3 +204,38 @@ def test_cached_estimates_learn_as_the_towers_would(tmp_path):
     # an online episode added later is cached as it enters
     replay.add(record_demos(tmp_path / "more", 1, seed=9).read(0))
     assert "estimate" in replay.online[0] and "rgb" not in replay.online[0]
+
+
+def test_each_labelled_part_of_an_update_runs_once_and_the_head_width_is_the_setting():
+    """The profile of ``scripts/bench_agent.py --profile``: every part PROFILE_PARTS names is recorded
+    once per update (the online encoding and the scoring share one label); and ``head_hidden`` sets
+    the Q-head's width, the cost of every CEM sample, independently of the embedding's."""
+    from torch.profiler import profile
+
+    from mv_maniskill.agents.learner import PROFILE_PARTS, PROFILE_SCORE
+
+    set_deterministic(0)
+    q = build_qnetwork(
+        "state_mlp", 3, 64, embed_dim=32, state_dim=5, merge="concat", layer_norm=True, head_hidden=24
+    )
+    head = q.heads[0].mlp
+    assert head[0].in_features == 32 + 6 and head[0].out_features == 24 and head[-1].in_features == 24
+    assert q.encoder.embed_dim == 32
+    learner = Learner(q, LearnerConfig(batch_size=8, cql_weight=1.0), CEMSampler(), seed=0)
+    rng = np.random.default_rng(0)
+
+    def obs():
+        return {"state": rng.normal(size=(8, 5)).astype(np.float32), "gripper": np.zeros((8, 1), np.float32)}
+
+    batch = {
+        "obs": obs(),
+        "next_obs": obs(),
+        "action": rng.uniform(0, 1, (8, 6)).astype(np.float32),
+        "reward": np.zeros(8, np.float32),
+        "discount": np.full(8, 0.98, np.float32),
+    }
+    with profile() as prof:
+        learner.update(batch)
+        learner.update(batch)
+    counts = {e.key: e.count for e in prof.key_averages() if e.key in PROFILE_PARTS}
+    assert counts == {k: (4 if k == PROFILE_SCORE else 2) for k in PROFILE_PARTS}

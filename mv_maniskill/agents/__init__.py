@@ -30,10 +30,12 @@ def build_qnetwork(
     state_readout: bool = False,
     readout_head: str = "linear",
     dropout_all_views: float | None = None,
+    head_hidden: int | None = None,
 ) -> QNetwork:
     """The Q-network with the encoder registered as ``encoder`` (``state_dim`` for ``state_mlp``, and
     with ``state_readout`` the size of the state its image encoder is read through, by a read-out
-    :data:`mv_maniskill.agents.encoders.READOUT_HEADS` names ``readout_head``; ``dropout_all_views``: see :func:`make_encoder`)."""
+    :data:`mv_maniskill.agents.encoders.READOUT_HEADS` names ``readout_head``; ``dropout_all_views``: see :func:`make_encoder`; ``head_hidden``: the width of the Q-head's dense
+    layers, ``embed_dim`` if None)."""
     if state_readout:
         if state_dim is None:
             raise ValueError("a state read-out needs the size of the task's state (state_dim)")
@@ -59,7 +61,11 @@ def build_qnetwork(
             dropout_all_views=dropout_all_views,
         )
     return QNetwork(
-        enc, hidden=embed_dim, layer_norm=layer_norm, merge=merge, action_features=action_features
+        enc,
+        hidden=head_hidden or embed_dim,
+        layer_norm=layer_norm,
+        merge=merge,
+        action_features=action_features,
     )
 
 

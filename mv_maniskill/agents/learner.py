@@ -19,6 +19,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 from torch import Tensor, nn
+from torch.profiler import record_function
 
 from mv_maniskill.agents.augment import random_shift
 from mv_maniskill.agents.cem import CEMSampler
@@ -88,6 +89,19 @@ class LearnerConfig:
     warning, on a CPU without bf16 support."""
 
     def __post_init__(self) -> None:
+        ranges = {  # written so that NaN fails every one
+            "lr": (self.lr > 0 and self.lr < float("inf"), "a finite number above 0"),
+            "gamma": (0 < self.gamma <= 1, "in (0, 1]"),
+            "tau": (0 < self.tau <= 1, "in (0, 1]"),
+            "lag_every": (self.lag_every >= 1, "at least 1"),
+            "grad_clip": (0 <= self.grad_clip < float("inf"), "finite and at least 0 (0: no clipping)"),
+            "batch_size": (self.batch_size >= 1, "at least 1"),
+            "conservative_weight": (0 <= self.conservative_weight < float("inf"), "finite and at least 0"),
+            "cql_weight": (0 <= self.cql_weight < float("inf"), "finite and at least 0"),
+        }
+        for name, (ok, valid) in ranges.items():
+            if not ok:
+                raise ValueError(f"learner.{name} must be {valid}, got {getattr(self, name)}")
         if not 0.0 <= self.conservative_terminate_prob <= 1.0:
             raise ValueError(
                 f"conservative_terminate_prob must be in [0, 1], got {self.conservative_terminate_prob}"
@@ -96,6 +110,19 @@ class LearnerConfig:
             raise ValueError(
                 f"learner needs n_step >= 1, conservative_samples >= 1, augment_pad >= 0, cql_weight >= 0: {self}"
             )
+
+
+PROFILE_TARGETS = "learner/td_targets"
+PROFILE_PICK = "learner/cql_pick"
+PROFILE_SCORE = "learner/score"
+PROFILE_BACKWARD = "learner/backward"
+PROFILE_STEP = "learner/optimizer_and_targets"
+PROFILE_PARTS = (PROFILE_TARGETS, PROFILE_PICK, PROFILE_SCORE, PROFILE_BACKWARD, PROFILE_STEP)
+"""The parts of :meth:`Learner.update` labelled for ``torch.profiler`` (``scripts/bench_agent.py
+--profile``): the TD targets (both target networks' encodings, CEM on the first, the clipped
+double-Q), CEM's pick on the online network (for the CQL gap and ``conservative_policy``), the
+scoring of the data's, random and picked actions (the online encoder included), the backward pass,
+and gradient clipping, Adam and the target networks' updates."""
 
 
 def set_deterministic(seed: int, deterministic: bool = True) -> None:
@@ -204,21 +231,23 @@ class Learner:
         b = self.batch_to_tensors(batch)
         c = self.config
         obs, next_obs = self.augment(b["obs"]), self.augment(b["next_obs"])
-        target, _ = compute_targets(
-            self.target1,
-            self.target2,
-            self.cem,
-            next_obs,
-            b["reward"],
-            b["discount"],
-            self.generator,
-            b.get("mc_return") if c.mc_bound else None,
-            self.encode,
-        )
+        with record_function(PROFILE_TARGETS):
+            target, _ = compute_targets(
+                self.target1,
+                self.target2,
+                self.cem,
+                next_obs,
+                b["reward"],
+                b["discount"],
+                self.generator,
+                b.get("mc_return") if c.mc_bound else None,
+                self.encode,
+            )
         self.q.train()
         for part in self.frozen:
             part.eval()
-        state = self.encode(self.q, obs)
+        with record_function(PROFILE_SCORE):
+            state = self.encode(self.q, obs)
         actions = b["action"][:, None]
         if c.conservative_weight > 0:
             n = len(target)
@@ -231,12 +260,13 @@ class Learner:
         uses_pick = c.conservative_policy or c.cql_weight > 0  # CEM's pick joins the scored actions
         if uses_pick:
             frozen = State(state.embedding.detach(), state.weight, state.gripper)
-            with torch.no_grad():
+            with torch.no_grad(), record_function(PROFILE_PICK):
                 picked, _ = self.cem.select(
                     lambda a: self.q.score(frozen, a), len(target), self.generator, self.device
                 )
             actions = torch.cat([actions, picked[:, None]], 1)
-        all_logits = self.q.score(state, actions)
+        with record_function(PROFILE_SCORE):
+            all_logits = self.q.score(state, actions)
         logits = all_logits[:, 0]
         loss = td_loss = q_loss(logits, target)
         metrics: dict[str, float] = {}
@@ -255,14 +285,16 @@ class Learner:
             loss = loss + c.cql_weight * gap
             metrics["losses/cql_gap"] = float(gap.detach())
         self.optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(
-            self.q.parameters(), c.grad_clip if c.grad_clip > 0 else float("inf")
-        )
-        self.optimizer.step()
-        self.q.eval()
-        self.updates += 1
-        self.update_targets()
+        with record_function(PROFILE_BACKWARD):
+            loss.backward()
+        with record_function(PROFILE_STEP):
+            grad_norm = torch.nn.utils.clip_grad_norm_(
+                self.q.parameters(), c.grad_clip if c.grad_clip > 0 else float("inf")
+            )
+            self.optimizer.step()
+            self.q.eval()
+            self.updates += 1
+            self.update_targets()
         q = torch.sigmoid(logits.detach())
         metrics.update(
             {
