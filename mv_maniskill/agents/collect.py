@@ -16,6 +16,7 @@ Torch tensors (ManiSkill's GPU vector env) are converted to numpy on arrival.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -198,6 +199,12 @@ class Collector:
     finished envs itself, ``options={"reset_mask": ...}``); an env with no seed left stops collecting
     (its actions are still sent, and ignored) and :attr:`exhausted` says when all have stopped.
     Without it the env autoresets and episodes record seed -1 (the collector does not see the seeds).
+
+    ``starts``: a start sampler (:class:`~mv_maniskill.agents.curriculum.ReverseCurriculum`: its
+    ``next_start()`` gives a seed and a ``prefix`` of actions, its ``report(start, success)`` hears
+    each episode's outcome), also with ``autoreset_mode=DISABLED``: each env resets with the start's
+    seed and is sent its prefix (the policy's actions for that env are replaced, nothing is recorded,
+    :attr:`replayed` counts those steps); the episode is recorded from the state the prefix leaves.
     """
 
     def __init__(
@@ -209,17 +216,22 @@ class Collector:
         explore_config: ExplorationConfig | None = None,
         seed: int = 0,
         reset_seeds: Iterable[int] | None = None,
+        starts: Any = None,
     ):
         self.envs, self.policy, self.view_idx, self.use_depth = envs, policy, list(view_idx), use_depth
         self.explore_config = explore_config
         self.mode = autoreset_mode(envs)
         disabled = self.mode == gym.vector.AutoresetMode.DISABLED
-        if disabled != (reset_seeds is not None):
+        if reset_seeds is not None and starts is not None:
+            raise ValueError("reset_seeds and starts are two ways to choose resets; give one")
+        if disabled != (reset_seeds is not None or starts is not None):
             raise ValueError(
-                "reset_seeds and a vector env with autoreset_mode DISABLED go together (the collector "
-                "then resets each finished env with the next seed); without them the env must autoreset "
-                f"(NEXT_STEP or SAME_STEP), got {self.mode.name}"
+                "reset_seeds (or starts) and a vector env with autoreset_mode DISABLED go together (the "
+                "collector then resets each finished env with the next seed); without them the env must "
+                f"autoreset (NEXT_STEP or SAME_STEP), got {self.mode.name}"
             )
+        self.starts = starts
+        self.replayed = 0
         self.rng = np.random.default_rng(seed)
         self.seed = seed
         n = envs.num_envs
@@ -230,7 +242,12 @@ class Collector:
         self.episode_seeds = np.full(n, -1, np.int64)
         self.active = np.ones(n, bool)
         self.reset_seeds = None if reset_seeds is None else iter(reset_seeds)
-        if self.reset_seeds is None:
+        # with starts: each env's current start and the actions of its prefix still to send
+        self.current_starts: list[Any] = [None] * n
+        self.prefix: list[np.ndarray] = [np.zeros((0, interface.ACTION_DIM), np.float32)] * n
+        if starts is not None:
+            obs, _ = envs.reset(seed=[self._take_start(i) for i in range(n)])
+        elif self.reset_seeds is None:
             obs, _ = envs.reset(seed=seed)
         else:
             seeds = [next(self.reset_seeds, None) for _ in range(n)]
@@ -239,6 +256,14 @@ class Collector:
             obs, _ = envs.reset(seed=seeds)
         self.obs = select_views(obs, self.view_idx, use_depth)
         self.buffers = [_EpisodeBuffer(_index(self.obs, i)) for i in range(n)]
+
+    def _take_start(self, i: int) -> int:
+        """Env ``i``'s next start from ``starts``: its prefix queued, its seed returned."""
+        start = self.starts.next_start()
+        self.current_starts[i] = start
+        self.prefix[i] = np.asarray(start.prefix, np.float32)
+        self.episode_seeds[i] = start.seed
+        return int(start.seed)
 
     @property
     def exhausted(self) -> bool:
@@ -251,7 +276,10 @@ class Collector:
         if self.reset_seeds is not None:
             raise ValueError("restart is for autoresetting envs; a collector with reset_seeds resets its own")
         dropped = sum(len(b.actions) for b in self.buffers)
-        obs, _ = self.envs.reset(seed=seed)
+        if self.starts is not None:  # fresh starts (the dropped ones are not reported)
+            obs, _ = self.envs.reset(seed=[self._take_start(i) for i in range(self.envs.num_envs)])
+        else:
+            obs, _ = self.envs.reset(seed=seed)
         self.obs = select_views(obs, self.view_idx, self.use_depth)
         self.buffers = [_EpisodeBuffer(_index(self.obs, i)) for i in range(self.envs.num_envs)]
         self.pending_reset[:] = False
@@ -292,6 +320,9 @@ class Collector:
         actions, self.last_q = self.policy.act(self.obs)
         if self.explore_config is not None:
             actions = explore(actions, self.explore_config, self.rng)
+        replaying = np.array([len(p) > 0 for p in self.prefix])
+        for i in np.flatnonzero(replaying):  # a start's prefix: its recorded action, then the next
+            actions[i], self.prefix[i] = self.prefix[i][0], self.prefix[i][1:]
         obs, reward, term, trunc, info = self.envs.step(actions)
         obs = select_views(obs, self.view_idx, self.use_depth)
         reward, term, trunc = (
@@ -300,6 +331,7 @@ class Collector:
             to_numpy(trunc).reshape(-1),
         )
         finished = []
+        finished_prefix: list[int] = []
         done_any = bool(((term | trunc) & self.active).any())
         same_step = self.mode == gym.vector.AutoresetMode.SAME_STEP
         step_info = _numpy_info(info) if done_any else {}
@@ -314,6 +346,13 @@ class Collector:
                 self.pending_reset[i] = False
                 continue
             done = bool(term[i] or trunc[i])
+            if replaying[i]:  # not the agent's transition: the episode begins where the prefix ends
+                self.replayed += 1
+                if done:  # a prefix that ended its episode (not a start's): start another
+                    finished_prefix.append(i)
+                elif not len(self.prefix[i]):
+                    self.buffers[i] = _EpisodeBuffer(_index(obs, i))
+                continue
             if done and same_step:
                 last = final_frame(i)
                 success = _success(final_info, i, float(reward[i]))
@@ -324,12 +363,15 @@ class Collector:
             self.transitions += 1
             if done:
                 finished.append((i, self.buffers[i].episode(success, int(self.episode_seeds[i]))))
+                if self.starts is not None:
+                    self.starts.report(self.current_starts[i], success)
                 if same_step:
                     self.buffers[i] = _EpisodeBuffer(_index(obs, i))
-                elif self.reset_seeds is None:
+                elif self.reset_seeds is None and self.starts is None:
                     self.pending_reset[i] = True
-        if self.reset_seeds is not None and finished:
-            obs = self._reset_finished([i for i, _ in finished])
+        ended = [i for i, _ in finished] + finished_prefix
+        if (self.reset_seeds is not None or self.starts is not None) and ended:
+            obs = self._reset_finished(ended)
         self.obs = obs
         return finished
 
@@ -337,11 +379,13 @@ class Collector:
         """Reset the envs in ``ended`` with the next seeds; those left without one stop collecting (they
         are reset unseeded all the same: a vector env without autoreset refuses to step an ended env).
         Returns the batch's observation with theirs replaced by the new episodes' first."""
-        assert self.reset_seeds is not None
         seeds: list[int | None] = [None] * self.envs.num_envs
         mask = np.zeros(self.envs.num_envs, bool)
         mask[ended] = True
         for i in ended:
+            if self.starts is not None:
+                seeds[i] = self._take_start(i)
+                continue
             seeds[i] = next(self.reset_seeds, None)
             self.active[i] = seeds[i] is not None
             self.episode_seeds[i] = -1 if seeds[i] is None else seeds[i]
@@ -362,8 +406,12 @@ def evaluate(
     episodes_out: list[dict[str, np.ndarray]] | None = None,
 ) -> dict[str, float]:
     """Greedy success rate and return over ``num_episodes`` episodes (the first ones of each env, so
-    short episodes are not over-counted); ``episodes_out``: a list that receives those episodes."""
-    col = Collector(envs, policy, view_idx, use_depth, None, seed)
+    short episodes are not over-counted); ``episodes_out``: a list that receives those episodes.
+    Envs without autoreset (``DISABLED``) reset with seeds ``seed``, ``seed + 1``, ... in turn."""
+    disabled = autoreset_mode(envs) == gym.vector.AutoresetMode.DISABLED
+    col = Collector(
+        envs, policy, view_idx, use_depth, None, seed, itertools.count(seed) if disabled else None
+    )
     per_env = -(-num_episodes // envs.num_envs)
     counts = np.zeros(envs.num_envs, int)
     eps: list[dict[str, np.ndarray]] = []

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+import gymnasium as gym
 import numpy as np
 import torch
 from tqdm import tqdm
@@ -35,6 +36,7 @@ from mv_maniskill import interface
 from mv_maniskill.agents import build_qnetwork
 from mv_maniskill.agents.cem import CEMConfig, CEMSampler
 from mv_maniskill.agents.collect import Collector, ExplorationConfig, QPolicy, evaluate
+from mv_maniskill.agents.curriculum import CurriculumConfig, ReverseCurriculum
 from mv_maniskill.agents.encoders import (
     ENCODERS,
     PRIVILEGED_ENCODERS,
@@ -199,6 +201,10 @@ class TrainConfig:
     against 79/100; 64 in the targets too gave 32/100 (a max over more samples biases targets up)."""
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     """Exploration while collecting."""
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    """Where online episodes start: the real initial state, or (``--curriculum.reverse``) late in the
+    successful demonstrations of demo_dir, moving back as the agent succeeds (RFCL's reverse
+    curriculum; :mod:`mv_maniskill.agents.curriculum`). Evaluation always starts at the real state."""
     progress: bool = True
     """Show a progress bar."""
     tensorboard: bool = True
@@ -252,6 +258,14 @@ class TrainConfig:
             )
         if self.demo_dir is not None:
             self.check_episodes("demo_dir", self.demo_dir)
+        if self.curriculum.reverse:
+            if self.demo_dir is None:
+                raise UsageError("curriculum.reverse starts episodes inside demonstrations: pass --demo-dir")
+            if self.collectors != "local" or self.backend != "cpu":
+                raise UsageError(
+                    "curriculum.reverse replays demonstrations in this process's CPU envs: "
+                    f"needs --collectors local and --backend cpu, got {self.collectors}, {self.backend}"
+                )
         if self.pretrain_updates < 0:
             raise UsageError(f"pretrain_updates must be at least 0, got {self.pretrain_updates}")
         if self.pretrain_report_interval < 1:
@@ -577,7 +591,13 @@ class Trainer:
         set_deterministic(cfg.seed, cfg.deterministic)
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
-        self.envs = make_envs(cfg, cfg.num_envs)
+        if cfg.curriculum.reverse:  # the collector resets each env itself, in a fresh scene as mv-collect
+            # records (a reused scene carries contact state over, and the replayed prefix would drift)
+            self.envs = make_envs(
+                cfg, cfg.num_envs, autoreset_mode=gym.vector.AutoresetMode.DISABLED, reconfiguration_freq=1
+            )
+        else:
+            self.envs = make_envs(cfg, cfg.num_envs)
         self.view_idx = list(range(len(cfg.views)))  # the envs render only cfg.views, in that order
         self.folder.create()
         self.folder.write_config(cfg)
@@ -621,6 +641,12 @@ class Trainer:
         self.collector_state: dict[str, Any] | None = None
         self.pretrained = False
         self.pretrain_state: dict[str, Any] | None = None  # a pretraining under way, from its checkpoint
+        self.curriculum: ReverseCurriculum | None = None
+        if cfg.curriculum.reverse:
+            try:
+                self.curriculum = ReverseCurriculum.from_folder(cfg.demo_dir, cfg.curriculum, cfg.seed + 3)
+            except ValueError as e:
+                raise UsageError(f"curriculum.reverse: {e}") from None
         if ckpt is not None:
             self.restore(ckpt)
         else:
@@ -650,6 +676,7 @@ class Trainer:
                 cfg.uses_depth,
                 cfg.exploration,
                 seed=self.collect_seed(),
+                starts=self.curriculum,
             )
         if self.collector_state is not None:
             try:
@@ -771,6 +798,8 @@ class Trainer:
         self.pretrain_state = None if self.pretrained else ckpt.get("pretrain")
         if self.pretrained and self.cfg.freeze_encoder:
             self.freeze()
+        if self.curriculum is not None and ckpt.get("curriculum") is not None:
+            self.curriculum.load_state_dict(ckpt["curriculum"])
         if "collector" in ckpt:
             self.collector_state = ckpt["collector"]
         else:  # checkpoints from before Collector.state_dict
@@ -792,6 +821,7 @@ class Trainer:
             "collector": self.collector.state_dict(),
             "pretrained": self.pretrained,
             "pretrain": self.pretrain_state,
+            "curriculum": None if self.curriculum is None else self.curriculum.state_dict(),
         }
         self.folder.save_checkpoint(state)
         # one readable line per checkpoint (above a progress bar, if one is drawn): where a run can resume
@@ -979,6 +1009,9 @@ class Trainer:
                 if self.recent_success:
                     row["collect/success"] = float(np.mean(self.recent_success))
                 row["q/collect_mean"] = float(np.mean(self.collector.last_q))
+                if self.curriculum is not None:
+                    row.update(self.curriculum.stats())
+                    row["collect/replayed_steps"] = float(self.collector.replayed)
                 row["time/env_steps_per_s"] = (self.env_steps - self.base_steps) / max(elapsed, 1e-9)
                 row["time/update_s"] = t_up
                 row["time/elapsed_s"] = elapsed
