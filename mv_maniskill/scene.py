@@ -467,6 +467,13 @@ def grasp_room(pos: torch.Tensor, half: float, safety: float = 0.004) -> torch.T
     return free_y.amin(dim=-1)
 
 
+def freest_block(pos: torch.Tensor, half: float) -> torch.Tensor:
+    """(N,) index of the cube in ``pos`` (N, K, 3) with the most room for the open fingers along y
+    (:func:`grasp_room`; the first of equals): the block the scripted solutions pick, and the one a
+    task's dense reward asks the tool to reach."""
+    return grasp_room(pos, half).argmax(dim=1)
+
+
 # --------------------------------------------------------------------------- cameras
 @dataclass(frozen=True)
 class CameraSpec:

@@ -20,13 +20,8 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from ..scene import grasp_room
+from ..scene import freest_block
 from ..tasks import MVInsertionEnv, MVStackLargeEnv, MVStackSmallEnv
-
-
-def freest_block(pos: torch.Tensor, half: float) -> torch.Tensor:
-    """(N,) index of the cube in ``pos`` (N, K, 3) with the most room for the open fingers along y."""
-    return grasp_room(pos, half).argmax(dim=1)
 
 
 class Solution(Protocol):

@@ -34,7 +34,7 @@ class MVStackSmallEnv(MVBinEnv):
 
     Blocks may lie closer than the open fingers need (1.6 cm past each face plus 1.2 cm finger
     thickness along y), so picking the right block is part of the task; the oracle picks the block
-    with the most room beside it along y (:func:`mv_maniskill.scripted.solutions.freest_block`).
+    with the most room beside it along y (:func:`mv_maniskill.scene.freest_block`).
 
     **Episode:** at most 60 steps (the oracle needs about 38); the terminate command ends it earlier.
 
