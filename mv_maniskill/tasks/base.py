@@ -27,6 +27,21 @@ from ..robots.kuka import KukaIiwa14Gripper
 
 VISUAL_OBS_MODES = ("rgb+depth", "rgbd", "rgb")
 
+STACK_TOL_Z = 0.012
+"""A block rests on another when its centre is one edge above the lower one's to within this (m)."""
+
+
+def over_footprint(d: torch.Tensor, half: float) -> torch.Tensor:
+    """(...) bool: a point at offset ``d`` (..., 3) from a cube's centre lies over that cube of half
+    edge ``half`` (within its footprint in x and y)."""
+    return d[..., :2].abs().amax(dim=-1) < half
+
+
+def rests_on(d: torch.Tensor, half: float) -> torch.Tensor:
+    """(...) bool: a cube whose centre is at offset ``d`` (..., 3) from a like cube's centre rests on
+    top of it (over its footprint, one edge higher to within :data:`STACK_TOL_Z`)."""
+    return ((d[..., 2] - 2 * half).abs() < STACK_TOL_Z) & over_footprint(d, half)
+
 
 def episode_draws(rngs, color_counts) -> tuple[np.ndarray, list[torch.Generator]]:
     """Each env's own random numbers for one episode, from its per-env numpy RNG (``rngs[i]``, e.g.
@@ -407,7 +422,7 @@ class MVBinEnv(BaseEnv):
         floor = self.bin_poses[name][:, None, 2]
         on_floor = (p[..., 2] - floor - half).abs() < 0.01
         d = p[:, None, :, :] - p[:, :, None, :]  # d[n, i, j] = p_j - p_i
-        above = ((d[..., 2] - 2 * half).abs() < 0.012) & (d[..., :2].abs().amax(dim=-1) < half)
+        above = rests_on(d, half)
         free = self.released_and_still(blocks)
         pair = above & (inside & on_floor)[:, :, None] & (inside & free)[:, None, :]
         return pair.flatten(1).any(dim=1), inside

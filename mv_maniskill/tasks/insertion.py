@@ -39,6 +39,8 @@ SEAT_TOL_XY = 0.0045 + 0.002
 SEAT_TOL_Z = 0.005
 """A seated block's centre is within this of its height when it rests on the slot floor (a block on
 the slot walls is 2 cm higher)."""
+SEAT_HEIGHT = BASE + HALF
+"""Height of a seated block's centre above the fixture's pose (the underside of its base plate)."""
 
 GREY = (0.6, 0.62, 0.65, 1.0)
 GREEN = (0.1, 0.7, 0.2, 1.0)
@@ -146,12 +148,17 @@ class MVInsertionEnv(MVBinEnv):
         on_floor = (p[:, 2] - self.bin_poses["left"][:, 2]).abs() < 0.01
         return self.in_bin(p, "left") & upright & on_floor
 
+    @staticmethod
+    def _seat_test(rel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(N, K) bool each: a block at ``rel`` (N, K, 3), in the fixture's frame, is over the middle
+        slot (within the seat's tolerance in x and y), and is seated in it (also at the seat's height)."""
+        in_middle = (rel[..., 0].abs() < SEAT_TOL_XY) & (rel[..., 1].abs() < SEAT_TOL_XY)
+        return in_middle, in_middle & ((rel[..., 2] - SEAT_HEIGHT).abs() < SEAT_TOL_Z)
+
     def evaluate(self) -> dict:
         pose = sc.actor_pose(self.fixture)  # read once for the whole test
         rel = self._in_fixture_frame(self._block_positions(), pose)
-        seated_height = BASE + HALF
-        in_middle = (rel[..., 0].abs() < SEAT_TOL_XY) & (rel[..., 1].abs() < SEAT_TOL_XY)
-        seated = in_middle & ((rel[..., 2] - seated_height).abs() < SEAT_TOL_Z)
+        in_middle, seated = self._seat_test(rel)
         free = self.released_and_still(self.blocks)
         fixture_ok = self.fixture_in_left_bin(pose)
         block_seated = (seated & free).any(dim=1)
@@ -165,7 +172,7 @@ class MVInsertionEnv(MVBinEnv):
     # ------------------------------------------------------------------ privileged state
     def slot_position(self) -> torch.Tensor:
         """(N, 3) world position of a block's centre when seated in the middle slot."""
-        local = torch.tensor([0.0, 0.0, BASE + HALF], device=self.device).expand(self.num_envs, 1, 3)
+        local = torch.tensor([0.0, 0.0, SEAT_HEIGHT], device=self.device).expand(self.num_envs, 1, 3)
         pose = sc.actor_pose(self.fixture)
         rot = quaternion_to_matrix(pose.q)
         return torch.einsum("nij,nkj->nki", rot, local)[:, 0] + pose.p
