@@ -24,11 +24,32 @@ from mani_skill.utils.structs.types import SimConfig
 from .. import interface as itf
 from .. import scene as sc
 from ..robots.kuka import KukaIiwa14Gripper
+from ..robots.kuka_urdf import FINGER_TRAVEL
 
 VISUAL_OBS_MODES = ("rgb+depth", "rgbd", "rgb")
+REWARD_MODES = ("sparse", "dense", "normalized_dense", "none")
+"""The reward modes of every task; the first is the default (ManiSkill takes the first of
+``SUPPORTED_REWARD_MODES`` when none is asked for)."""
 
 STACK_TOL_Z = 0.012
 """A block rests on another when its centre is one edge above the lower one's to within this (m)."""
+DENSE_HELD = 2.0
+"""The dense reward's floor while a block is held: reach's 1 and grasp's 1."""
+DENSE_PLACED = 5.0
+"""Its floor once a block is placed: reach, grasp, lift, align and lower done."""
+DENSE_REWARD_MAX = 7.0
+"""The dense reward of a successful state: six stages worth at most 1 each, and 1 for the success."""
+LIFT_MARGIN = 0.02
+"""Height (m) by which a carried block's underside should clear the higher bin's walls."""
+GRIP_SLACK = 0.005
+"""How much closer (m) than a cube's edge the fingers of a hand that holds it may be (they sink into
+it a little as they squeeze)."""
+
+
+def closeness(d: torch.Tensor, scale: float = 5.0) -> torch.Tensor:
+    """``1 - tanh(scale * d)``: 1 at distance ``d = 0``, falling towards 0 far away (ManiSkill's
+    shaping term, with its usual scale for distances in metres)."""
+    return 1 - torch.tanh(scale * d)
 
 
 def over_footprint(d: torch.Tensor, half: float) -> torch.Tensor:
@@ -78,12 +99,15 @@ class MVBinEnv(BaseEnv):
     - ``paper_action``: use the paper's action (see :mod:`mv_maniskill.interface`); default True, needs
       ``control_mode="pd_ee_delta_pos"``; with False the robot controller's own action is used;
     - ``step_penalty`` (default :data:`mv_maniskill.interface.DEFAULT_STEP_PENALTY`) and ``max_step``
-      (metres per unit of displacement action, default 0.1).
+      (metres per unit of displacement action, default 0.1);
+    - ``reward_mode``: ``"sparse"`` (default, the paper's reward: :meth:`compute_sparse_reward`),
+      ``"dense"`` (ManiSkill-style staged shaping of every step's state, :meth:`staged_reward`),
+      ``"normalized_dense"`` (the dense reward over its maximum, in [0, 1]) or ``"none"`` (zeros).
     """
 
     SUPPORTED_ROBOTS = ["kuka_iiwa14_gripper"]
     SUPPORTED_OBS_MODES = ("rgb+depth", "rgb", "rgbd", "state", "state_dict", "none")
-    SUPPORTED_REWARD_MODES = ("sparse", "none")
+    SUPPORTED_REWARD_MODES = REWARD_MODES
     agent: KukaIiwa14Gripper
 
     def __init__(
@@ -104,6 +128,11 @@ class MVBinEnv(BaseEnv):
         if isinstance(cameras, str):
             cameras = [c for c in cameras.split(",") if c]
         itf.camera_indices(list(cameras))  # validates names
+        reward_mode = kwargs.get("reward_mode")
+        if reward_mode is not None and reward_mode not in self.SUPPORTED_REWARD_MODES:
+            raise ValueError(
+                f"unknown reward_mode {reward_mode!r}; choose one of {', '.join(self.SUPPORTED_REWARD_MODES)}"
+            )
         self.cameras = tuple(cameras)
         for name, v in (
             ("camera_noise", camera_noise),
@@ -513,7 +542,87 @@ class MVBinEnv(BaseEnv):
         return end
 
     def compute_sparse_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        """The paper's reward: 1 for a success at the end of the episode (terminate command or time
+        limit), minus ``step_penalty`` every step."""
         return info["success"].float() * self.episode_ends().float() - self.step_penalty
+
+    def compute_normalized_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        """The dense reward over :data:`DENSE_REWARD_MAX`: in [0, 1], 1 for a successful state."""
+        return self.compute_dense_reward(obs=obs, action=action, info=info) / DENSE_REWARD_MAX
+
+    def staged_reward(
+        self,
+        info: dict,
+        objs: list[Actor],
+        pos: torch.Tensor,
+        offset: torch.Tensor,
+        aligned: torch.Tensor,
+        placed: torch.Tensor,
+        reach_idx: torch.Tensor,
+        half: float,
+    ) -> torch.Tensor:
+        """(N,) dense reward of the state now, in ManiSkill's staged manner (its StackCube and
+        PegInsertionSide): each stage is worth at most 1 and counts only in the states where the task
+        has got that far (lift and align while a block is held, lower once it is over the target,
+        release once it is placed), the stages before it then counted as done, so a state further
+        along the task pays more. Tasks give their stages' tests; this combines them.
+
+        ``objs``: the K blocks that may be moved to the target, at ``pos`` (N, K, 3); ``offset``
+        (N, K, 3): each one's centre from where it goes, in the frame in which the task judges the
+        placement; ``aligned`` (N, K) bool: it is over the target, close enough in x and y to go down
+        onto or into it; ``placed`` (N, K) bool: it is where it goes (held or not); ``reach_idx`` (N,)
+        long: the block the tool should go for while it holds none (the freest one); ``half``: the
+        blocks' half edge.
+
+        - reach, ``[0, 1]``: ``1 - tanh(5 d)`` of the distance from the tool to block ``reach_idx``;
+        - grasp, 1: a block is held: both fingers push on it (``agent.grasping``) and they are at
+          least its edge apart (less :data:`GRIP_SLACK`), which a cube between parallel fingers
+          always is, so fingertips that jam on a block or pinch its rim do not count; reach then
+          counts as done;
+        - lift, ``[0, 1]``: the held block's height towards clearing both bins' walls (by
+          :data:`LIFT_MARGIN`), counted in full once it is over the target;
+        - align, ``[0, 1]``: ``1 - tanh(5 d)`` of its distance in x and y from the target;
+        - lower, ``[0, 1]``: once aligned, ``1 - tanh(5 d)`` of its height from where it goes;
+        - release, ``[0, 1]``: once placed, the mean of how far the fingers have opened past the block
+          (0 while it is held) and its stillness ``1 - tanh(10 v + w)`` (ManiSkill's static reward);
+        - success (``info["success"]``): :data:`DENSE_REWARD_MAX`.
+
+        The reward is the best over the blocks, so whichever one is held or placed is followed.
+        Unlike the sparse reward it pays for the state of every step, whether or not the episode
+        ends there: the terminate command earns nothing (in ManiSkill's own tasks a success ends the
+        episode; here only the terminate command or the time limit does, so a successful state keeps
+        paying the maximum until then).
+        """
+        rows = torch.arange(len(pos), device=pos.device)
+        reach = closeness(torch.linalg.norm(self.agent.tcp_pos - pos[rows, reach_idx], dim=-1))
+        opening = self.agent.finger_opening()[:, None]
+        held = self.agent.grasping(objs) & (opening >= 2 * half - GRIP_SLACK)
+        floors = torch.stack([self.bin_poses[name][:, 2] for name in self.bins], dim=1)
+        clear_z = floors.amax(dim=1, keepdim=True) + sc.BIN_WALL_HEIGHT + half + LIFT_MARGIN
+        lift = torch.where(aligned, 1.0, closeness((clear_z - pos[..., 2]).clamp(min=0)))
+        align = closeness(torch.linalg.norm(offset[..., :2], dim=-1))
+        lower = aligned.float() * closeness(offset[..., 2].abs())
+        carrying = DENSE_HELD + lift + align + lower
+        opened = (opening - 2 * half) / (2 * FINGER_TRAVEL - 2 * half)
+        released = torch.where(held, 0.0, opened.clamp(0, 1))
+        lin, ang = sc.actor_speeds(objs)
+        static = closeness(10 * lin + ang, scale=1.0)
+        releasing = DENSE_PLACED + (released + static) / 2
+        staged = torch.where(placed, releasing, torch.where(held, carrying, 0.0))
+        reward = torch.maximum(reach, staged.amax(dim=1))
+        return torch.where(info["success"], DENSE_REWARD_MAX, reward)
+
+    def stacking_reward(self, info: dict, movers: list[Actor], target: Actor, half: float) -> torch.Tensor:
+        """(N,) :meth:`staged_reward` of stacking one of ``movers`` on ``target`` (cubes of half edge
+        ``half``): over the target is over its footprint, placed is resting on it (the test of
+        :meth:`stack_test`), and the tool reaches for the freest mover."""
+        p = sc.actor_positions([*movers, target])
+        pos, d = p[:, :-1], p[:, :-1] - p[:, -1:]  # d: each mover's centre from the target's
+        offset = d - torch.tensor([0.0, 0.0, 2 * half], device=p.device)
+        reach_idx = sc.freest_block(pos, half)
+        return self.staged_reward(
+            info, movers, pos, offset, over_footprint(d, half), rests_on(d, half), reach_idx, half
+        )
 
     def step(self, action):
         if self.paper_action and action is not None:

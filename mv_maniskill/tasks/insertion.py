@@ -105,6 +105,11 @@ class MVInsertionEnv(MVBinEnv):
     the block's centre, in the fixture's frame, is within 6.5 mm of the slot centre in x and y (the
     clearance plus 2 mm) and within 5 mm of the height of a block resting on the slot floor; the block
     is released and at rest. A block resting on the walls, or in a side slot, does not count.
+
+    **Dense reward** (``reward_mode="dense"``): reach the freest block (the oracle's choice), grasp
+    it, lift it, carry it over the middle slot (in the fixture's frame, within the seat's tolerance
+    in x and y), lower it to its seat and let go (:meth:`~.base.MVBinEnv.staged_reward`); any block
+    held or seated counts, the one furthest along.
     """
 
     block_half = HALF
@@ -168,6 +173,14 @@ class MVInsertionEnv(MVBinEnv):
             block_above_middle_slot=in_middle.any(dim=1),
             fixture_in_left_bin=fixture_ok,
         )
+
+    def compute_dense_reward(self, obs, action, info: dict) -> torch.Tensor:
+        pos = self._block_positions()
+        rel = self._in_fixture_frame(pos)
+        over_slot, seated = self._seat_test(rel)
+        offset = rel - torch.tensor([0.0, 0.0, SEAT_HEIGHT], device=rel.device)
+        reach_idx = sc.freest_block(pos, HALF)
+        return self.staged_reward(info, self.blocks, pos, offset, over_slot, seated, reach_idx, HALF)
 
     # ------------------------------------------------------------------ privileged state
     def slot_position(self) -> torch.Tensor:

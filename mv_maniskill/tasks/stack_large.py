@@ -27,6 +27,9 @@ class MVStackLargeEnv(MVBinEnv):
     **Success** (judged at the end of the episode, on the terminate command or at the time limit):
     two blocks are in the left bin, one resting on the bin floor and the other on top of it (its
     centre within the lower block's footprint, 5 cm higher to within 1.2 cm), released and at rest.
+
+    **Dense reward** (``reward_mode="dense"``): reach the right bin's block, grasp it, lift it, carry it
+    over the left bin's block, lower it onto it and let go (:meth:`~.base.MVBinEnv.stacking_reward`).
     """
 
     block_half = HALF
@@ -47,6 +50,9 @@ class MVStackLargeEnv(MVBinEnv):
     def evaluate(self) -> dict:
         stacked, inside = self.stack_test(self.blocks, HALF, "left")  # blocks: [right_block, left_block]
         return dict(success=stacked, right_block_in_left_bin=inside[:, 0])
+
+    def compute_dense_reward(self, obs, action, info: dict) -> torch.Tensor:
+        return self.stacking_reward(info, [self.right_block], self.left_block, HALF)
 
     def privileged_state(self):
         p = sc.actor_positions([self.right_block, self.left_block])

@@ -41,6 +41,11 @@ class MVStackSmallEnv(MVBinEnv):
     **Success** (judged at the end of the episode, on the terminate command or at the time limit):
     two blocks are in the left bin, one resting on the bin floor and the other on top of it (its
     centre within the lower block's footprint, 3.8 cm higher to within 1.2 cm), released and at rest.
+
+    **Dense reward** (``reward_mode="dense"``): reach the freest right-bin block (the oracle's choice),
+    grasp it, lift it, carry it over the left bin's block, lower it onto it and let go
+    (:meth:`~.base.MVBinEnv.stacking_reward`); any right-bin block held or placed counts, the one
+    furthest along.
     """
 
     block_half = HALF
@@ -70,6 +75,9 @@ class MVStackSmallEnv(MVBinEnv):
         stacked, inside = self.stack_test(self.blocks, HALF, "left")  # blocks: [*right_blocks, left_block]
         moved = inside[:, :NUM_RIGHT].any(dim=1)
         return dict(success=stacked, right_block_in_left_bin=moved)
+
+    def compute_dense_reward(self, obs, action, info: dict) -> torch.Tensor:
+        return self.stacking_reward(info, self.right_blocks, self.left_block, HALF)
 
     def privileged_state(self):
         return dict(
