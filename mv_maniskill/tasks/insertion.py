@@ -39,6 +39,8 @@ SEAT_TOL_XY = 0.0045 + 0.002
 SEAT_TOL_Z = 0.005
 """A seated block's centre is within this of its height when it rests on the slot floor (a block on
 the slot walls is 2 cm higher)."""
+SEAT_HEIGHT = BASE + HALF
+"""Height of a seated block's centre above the fixture's pose (the underside of its base plate)."""
 
 GREY = (0.6, 0.62, 0.65, 1.0)
 GREEN = (0.1, 0.7, 0.2, 1.0)
@@ -103,6 +105,11 @@ class MVInsertionEnv(MVBinEnv):
     the block's centre, in the fixture's frame, is within 6.5 mm of the slot centre in x and y (the
     clearance plus 2 mm) and within 5 mm of the height of a block resting on the slot floor; the block
     is released and at rest. A block resting on the walls, or in a side slot, does not count.
+
+    **Dense reward** (``reward_mode="dense"``): reach the freest block (the oracle's choice), grasp
+    it, lift it, carry it over the middle slot (in the fixture's frame, within the seat's tolerance
+    in x and y), lower it to its seat and let go (:meth:`~.base.MVBinEnv.staged_reward`); any block
+    held or seated counts, the one furthest along.
     """
 
     block_half = HALF
@@ -146,12 +153,17 @@ class MVInsertionEnv(MVBinEnv):
         on_floor = (p[:, 2] - self.bin_poses["left"][:, 2]).abs() < 0.01
         return self.in_bin(p, "left") & upright & on_floor
 
+    @staticmethod
+    def _seat_test(rel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(N, K) bool each: a block at ``rel`` (N, K, 3), in the fixture's frame, is over the middle
+        slot (within the seat's tolerance in x and y), and is seated in it (also at the seat's height)."""
+        in_middle = (rel[..., 0].abs() < SEAT_TOL_XY) & (rel[..., 1].abs() < SEAT_TOL_XY)
+        return in_middle, in_middle & ((rel[..., 2] - SEAT_HEIGHT).abs() < SEAT_TOL_Z)
+
     def evaluate(self) -> dict:
         pose = sc.actor_pose(self.fixture)  # read once for the whole test
         rel = self._in_fixture_frame(self._block_positions(), pose)
-        seated_height = BASE + HALF
-        in_middle = (rel[..., 0].abs() < SEAT_TOL_XY) & (rel[..., 1].abs() < SEAT_TOL_XY)
-        seated = in_middle & ((rel[..., 2] - seated_height).abs() < SEAT_TOL_Z)
+        in_middle, seated = self._seat_test(rel)
         free = self.released_and_still(self.blocks)
         fixture_ok = self.fixture_in_left_bin(pose)
         block_seated = (seated & free).any(dim=1)
@@ -162,10 +174,18 @@ class MVInsertionEnv(MVBinEnv):
             fixture_in_left_bin=fixture_ok,
         )
 
+    def compute_dense_reward(self, obs, action, info: dict) -> torch.Tensor:
+        pos = self._block_positions()
+        rel = self._in_fixture_frame(pos)
+        over_slot, seated = self._seat_test(rel)
+        offset = rel - torch.tensor([0.0, 0.0, SEAT_HEIGHT], device=rel.device)
+        reach_idx = sc.freest_block(pos, HALF)
+        return self.staged_reward(info, self.blocks, pos, offset, over_slot, seated, reach_idx, HALF)
+
     # ------------------------------------------------------------------ privileged state
     def slot_position(self) -> torch.Tensor:
         """(N, 3) world position of a block's centre when seated in the middle slot."""
-        local = torch.tensor([0.0, 0.0, BASE + HALF], device=self.device).expand(self.num_envs, 1, 3)
+        local = torch.tensor([0.0, 0.0, SEAT_HEIGHT], device=self.device).expand(self.num_envs, 1, 3)
         pose = sc.actor_pose(self.fixture)
         rot = quaternion_to_matrix(pose.q)
         return torch.einsum("nij,nkj->nki", rot, local)[:, 0] + pose.p
