@@ -57,6 +57,7 @@ RESUMABLE_CHANGES = frozenset(
         "torch_threads",
         "offline_eval_interval",
         "ray_address",
+        "recipe",  # how the settings were spelled (a preset or flags), not a setting
     }
 )
 """Config fields that may differ between a checkpoint and the run resuming it."""

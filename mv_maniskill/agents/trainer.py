@@ -203,6 +203,10 @@ class TrainConfig:
     """Show a progress bar."""
     tensorboard: bool = True
     """Also write the metrics as TensorBoard event files to RUN/tensorboard (``tensorboard --logdir runs``)."""
+    recipe: str | None = None
+    """The preset of mv_maniskill.recipes these settings started from (mv-train --recipe NAME;
+    mv-train --list-recipes lists them), kept in config.json so a run says where it came from; None:
+    none. A label, not a setting: a run resumes under any recipe (or none) whose settings match."""
 
     def __post_init__(self) -> None:
         if self.views is None:
