@@ -2,11 +2,17 @@
 
 Example::
 
+    mv-train --list-recipes
+    mv-train --recipe stack-large-state --demo-dir demos/sl_state
+    mv-train --recipe stack-large-state --demo-dir demos/sl_state --learner.lr 3e-4   (one setting changed)
     mv-train --task MVSynthetic-v0 --encoder mv_dropout --total-env-steps 20000
     mv-train --resume runs/MVSynthetic-v0__mv_dropout__0__20261212-230000 --task ... (same flags)
 
-Argument parsing and printing only; the run folder and the training loop are
-:mod:`mv_maniskill.agents.trainer` (its docstring describes the files a run writes).
+``--recipe NAME`` starts from a preset of :mod:`mv_maniskill.recipes` (the settings that learned a
+task), the other flags overriding single settings of it; without one the settings are
+``TrainConfig``'s defaults, tuned for the synthetic task, and a run of another task says on stderr
+which recipe exists for it. Argument parsing and printing only; the run folder and the training
+loop are :mod:`mv_maniskill.agents.trainer` (its docstring describes the files a run writes).
 """
 
 from __future__ import annotations
@@ -16,14 +22,69 @@ import sys
 
 import tyro
 
+from mv_maniskill import recipes
+from mv_maniskill.agents.run import UsageError
 from mv_maniskill.agents.trainer import TrainConfig, Trainer
+
+DESCRIPTION = (
+    f"{TrainConfig.__doc__} Start from a named preset with --recipe NAME (mv-train --list-recipes "
+    "lists them), the other flags overriding single settings of it; without one, the defaults below "
+    "are tuned for the synthetic task MVSynthetic-v0."
+)
+
+
+def split_recipe(argv: list[str]) -> tuple[str | None, bool, list[str]]:
+    """``(the name after --recipe, whether --list-recipes was given, the other arguments)``;
+    ``UsageError`` for a ``--recipe`` without a name or given twice."""
+    name, listing, rest = None, False, []
+    it = iter(argv)
+    for arg in it:
+        if arg in ("--list-recipes", "--list_recipes"):
+            listing = True
+            continue
+        if arg == "--recipe" or arg.startswith("--recipe="):
+            value = arg.partition("=")[2] if "=" in arg else next(it, None)
+            if not value or value.startswith("--"):
+                raise UsageError(f"--recipe needs a name; valid recipes are {', '.join(recipes.RECIPES)}")
+            if name is not None:
+                raise UsageError(f"--recipe given twice ({name}, {value}); give one")
+            name = value
+            continue
+        rest.append(arg)
+    return name, listing, rest
+
+
+def parse(argv: list[str]) -> TrainConfig:
+    """The TrainConfig of an mv-train command line (``--recipe`` resolved, nothing validated or
+    read from disk); tyro's own errors and ``--help`` exit as tyro does."""
+    name, _, rest = split_recipe(argv)
+    if name is None:
+        return tyro.cli(TrainConfig, args=rest, description=DESCRIPTION)
+    recipe = recipes.get(name)
+    cfg = tyro.cli(TrainConfig, args=rest, default=recipe.preset(), description=DESCRIPTION)
+    return recipe.resolve(cfg)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point ``mv-train``."""
     from mv_maniskill.cli.common import run_cli
 
-    cfg = tyro.cli(TrainConfig, args=argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parsed: list[TrainConfig] = []
+
+    def read_args() -> None:
+        if split_recipe(argv)[1]:
+            print(recipes.listing())
+            return
+        parsed.append(parse(argv))
+
+    code = run_cli("mv-train", read_args)
+    if code or not parsed:
+        return code
+    cfg = parsed[0]
+    warning = recipes.hint(cfg.task, cfg.encoder) if cfg.recipe is None and cfg.resume is None else None
+    if warning:
+        print(f"mv-train: warning: {warning}", file=sys.stderr)
     made: list[Trainer] = []  # the trainer, once its run folder exists
 
     def go() -> None:
