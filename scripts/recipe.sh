@@ -25,6 +25,8 @@
 #        SEED_BASE=5 ENCODER=mv_towers DEMOS_FROM=runs/recipe_sl_300 OUT=runs/recipe_sl_300_mv_towers_s5 bash scripts/recipe.sh
 # SEED_BASE=N (0 by default) makes another training seed of the same recipe: run qK gets --seed N+K,
 # so the pretraining (q0's) and every Q-learning seed start from other initial weights and batches.
+# Every run is mv-train --recipe stack-large-image (mv_maniskill/recipes.py) with the flags that vary
+# here; ARGS_OF=K prints run qK's mv-train arguments, one a line, and exits without running anything.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 B=.venv/bin
@@ -38,10 +40,11 @@ PRETRAIN="${PRETRAIN:-$((16000 * UPDATES))}"
 QSEEDS="${QSEEDS:-5}"
 SEED_BASE="${SEED_BASE:-0}"
 OFFLINE="${OFFLINE:-$((5000 * UPDATES))}"
-ENCODER_ARGS=(--readout-head view_mlp)
+ENCODER_ARGS=()  # how the encoder's settings differ from the recipe's (mv_dropout's)
 case "$ENCODER" in
-  mv_dropout) ENCODER_ARGS+=(--dropout-all-views 0.5) ;;
-  mv_qagg) ENCODER_ARGS=(--readout-head per_view) ;;  # one read-out and one Q-network per view
+  mv_dropout) ;;
+  mv_qagg) ENCODER_ARGS=(--dropout-all-views None --readout-head per_view) ;;  # one read-out and one Q-network per view
+  *) ENCODER_ARGS=(--dropout-all-views None) ;;  # the share of samples keeping all views is mv_dropout's alone
 esac
 TRAIN_EVAL="${TRAIN_EVAL:-20}"  # greedy episodes of each Q-learning run's own evaluations
 EVAL_SEED="${EVAL_SEED:-11000000}"
@@ -57,8 +60,6 @@ DEMO_SOURCE="${DEMOS_FROM:-$OUT}"
 DEMO_IMAGES="$DEMO_SOURCE/demos_rgb"
 # sv_rgbd reads depth: its image demonstrations (the same seeds, so the same episodes) are recorded here
 if [ "$ENCODER" = sv_rgbd ]; then DEMO_IMAGES="$OUT/demos_rgbd"; fi
-mkdir -p "$OUT"
-[ -f "$OUT/stages.csv" ] || echo "stage,seconds" > "$OUT/stages.csv"
 
 stage() {  # stage NAME COMMAND...: run COMMAND once, record its wall time
   local name=$1 t0
@@ -71,17 +72,22 @@ stage() {  # stage NAME COMMAND...: run COMMAND once, record its wall time
   touch "$OUT/.done_$name"
 }
 
-qlearn() {  # qlearn SEED EXTRA...: one Q-learning run, resumed from its checkpoint if it has one
-  local seed=$1 run="$OUT/q$1"
-  shift
-  local args=(--task "$TASK" --encoder "$ENCODER" "${ENCODER_ARGS[@]}"
-    --tower deep_spatial_softmax --demo-dir "$DEMO_IMAGES" --state-readout --freeze-encoder
-    --offline-updates "$OFFLINE" --total-env-steps 2 --num-envs 2 --eval-episodes "$TRAIN_EVAL"
-    --offline-eval-interval 2500 --learner.n-step 3 --embed-dim 256 --learner.lr 1e-4 --head-merge concat
-    --layer-norm --action-features canonical --demo-fraction 0.5 --learner.mc-bound --learner.cql-weight 1.0
-    --cem.num-samples 32 --cem.num-elites 4 --cem.iterations 3 --learner.precision bfloat16
-    --replay-episodes 1000 --checkpoint-interval 1000 --cache-estimates --no-progress --seed "$((SEED_BASE + seed))"
-    --output-dir "$OUT" --run-name "q$seed" "$@")
+qlearn_args() {  # qlearn_args SEED: ARGS becomes the mv-train arguments of run qSEED
+  local seed=$1 start
+  if [ "$seed" -eq 0 ] && [ -z "$PRETRAINED_FROM" ]; then  # q0 pretrains the read-out the others start from
+    start=(--pretrain-state-dir "$DEMO_SOURCE/demos_state" --pretrain-updates "$PRETRAIN")
+  else
+    start=(--pretrained-from "${PRETRAINED_FROM:-$OUT/q0}")
+  fi
+  ARGS=(--recipe stack-large-image --task "$TASK" --encoder "$ENCODER" "${ENCODER_ARGS[@]}"
+    --demo-dir "$DEMO_IMAGES" "${start[@]}" --offline-updates "$OFFLINE" --eval-episodes "$TRAIN_EVAL"
+    --no-progress --seed "$((SEED_BASE + seed))" --output-dir "$OUT" --run-name "q$seed")
+}
+
+qlearn() {  # qlearn SEED: one Q-learning run, resumed from its checkpoint if it has one
+  local seed=$1 run="$OUT/q$1" args
+  qlearn_args "$seed"
+  args=("${ARGS[@]}")
   if [ -f "$run/checkpoint.pt" ]; then args+=(--resume "$run"); fi
   $B/mv-train "${args[@]}" > "$OUT/q$seed.log" 2>&1
 }
@@ -102,15 +108,12 @@ collect() {
   $B/mv-collect --task "$TASK" --out "$OUT/demos_state" --episodes "$DEMOS" --state --no-progress
 }
 
-pretrain_q0() {
-  if [ -n "$PRETRAINED_FROM" ]; then qlearn 0 --pretrained-from "$PRETRAINED_FROM"; return; fi
-  qlearn 0 --pretrain-state-dir "$DEMO_SOURCE/demos_state" --pretrain-updates "$PRETRAIN" --pretrain-keypoints 1.0
-}
+pretrain_q0() { qlearn 0; }
 
 more_seeds() {
-  local s pids=() source="${PRETRAINED_FROM:-$OUT/q0}"
+  local s pids=()
   for ((s = 1; s < QSEEDS; s++)); do
-    qlearn "$s" --pretrained-from "$source" &
+    qlearn "$s" &
     pids+=($!)
     if [ ${#pids[@]} -eq 2 ]; then wait "${pids[@]}"; pids=(); fi
   done
@@ -125,6 +128,9 @@ evaluate() {
     "${sub[@]}" --out "$OUT/eval_ensemble" --no-progress
 }
 
+if [ -n "${ARGS_OF:-}" ]; then qlearn_args "$ARGS_OF"; printf '%s\n' "${ARGS[@]}"; exit 0; fi
+mkdir -p "$OUT"
+[ -f "$OUT/stages.csv" ] || echo "stage,seconds" > "$OUT/stages.csv"
 stage collect collect
 if [ -f "$OUT/.collect_seconds" ]; then  # reused demonstrations: count the time they took to record
   sed -i "s/^collect,.*/collect,$(cat "$OUT/.collect_seconds")/" "$OUT/stages.csv"

@@ -1,13 +1,15 @@
 """The training recipes (mv_maniskill.recipes) and mv-train --recipe: every recipe validates and builds
 its Q-network, a flag overrides one setting, bad names are one line, the name lands in config.json,
-and each recipe is the command it replaces (the results runs' command.txt and config.json), setting
-by setting."""
+and each recipe is the command it replaces (the results runs' command.txt and config.json, and
+scripts/recipe.sh's old flags), setting by setting."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shlex
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -245,3 +247,79 @@ def test_kept_runs_from_before_recipes_load_with_none_and_are_their_recipes():
         ours = recipe.config(**paths, run_name=cfg.run_name, output_dir=cfg.output_dir)
         skip = ("recipe", "progress", "act_cem_samples")  # acting: see the config.json test above
         assert differences(ours, cfg, ignore=skip) == {}, name
+
+
+# scripts/recipe.sh's qlearn before --recipe: every flag of the mv-train command line it wrote
+def old_qlearn_flags(env: dict[str, str], seed: int) -> list[str]:
+    encoder = env.get("ENCODER", "mv_dropout")
+    updates = 2 if encoder.startswith("sv_") else 1
+    pretrain = env.get("PRETRAIN", str(16000 * updates))
+    offline = env.get("OFFLINE", str(5000 * updates))
+    encoder_args = ["--readout-head", "view_mlp"]
+    if encoder == "mv_dropout":
+        encoder_args += ["--dropout-all-views", "0.5"]
+    elif encoder == "mv_qagg":
+        encoder_args = ["--readout-head", "per_view"]
+    task = env.get("TASK", "MVStackLarge-v1")
+    demos = env.get("DEMOS", "300")
+    out = env.get("OUT", f"runs/recipe_{task}_{demos}")
+    source = env.get("DEMOS_FROM") or out
+    images = f"{out}/demos_rgbd" if encoder == "sv_rgbd" else f"{source}/demos_rgb"
+    flags = [
+        "--task", task, "--encoder", encoder, *encoder_args,
+        "--tower", "deep_spatial_softmax", "--demo-dir", images, "--state-readout", "--freeze-encoder",
+        "--offline-updates", offline, "--total-env-steps", "2", "--num-envs", "2",
+        "--eval-episodes", env.get("TRAIN_EVAL", "20"),
+        "--offline-eval-interval", "2500", "--learner.n-step", "3", "--embed-dim", "256", "--learner.lr", "1e-4",
+        "--head-merge", "concat", "--layer-norm", "--action-features", "canonical", "--demo-fraction", "0.5",
+        "--learner.mc-bound", "--learner.cql-weight", "1.0", "--cem.num-samples", "32", "--cem.num-elites", "4",
+        "--cem.iterations", "3", "--learner.precision", "bfloat16", "--replay-episodes", "1000",
+        "--checkpoint-interval", "1000", "--cache-estimates", "--no-progress",
+        "--seed", str(int(env.get("SEED_BASE", "0")) + seed), "--output-dir", out, "--run-name", f"q{seed}",
+    ]  # fmt: skip
+    pretrained = env.get("PRETRAINED_FROM", "")
+    if seed == 0 and not pretrained:
+        return flags + ["--pretrain-state-dir", f"{source}/demos_state", "--pretrain-updates", pretrain,
+                        "--pretrain-keypoints", "1.0"]  # fmt: skip
+    return flags + ["--pretrained-from", pretrained or f"{out}/q0"]
+
+
+RECIPE_SH_CASES = [
+    {},
+    {"ENCODER": "mv_towers", "DEMOS_FROM": "runs/recipe_sl_300", "OUT": "runs/recipe_sl_300_mv_towers"},
+    {"ENCODER": "mv_qagg", "SEED_BASE": "5"},
+    {"ENCODER": "mv_siamese"},
+    {"ENCODER": "sv_shoulder", "TRAIN_EVAL": "4"},
+    {"ENCODER": "sv_rgbd", "DEMOS_FROM": "runs/recipe_sl_300_sv_shoulder"},
+    {"TASK": "MVInsertion-v1", "OUT": "runs/recipe_ins_300", "DEMOS": "2000"},
+    {"OFFLINE": "2500", "PRETRAINED_FROM": "runs/recipe_sl_300/q0", "OUT": "runs/recipe_sl_300_u2500"},
+    {"PRETRAIN": "8000"},
+]
+
+
+@pytest.mark.parametrize(
+    "env", RECIPE_SH_CASES, ids=lambda e: "_".join(f"{k}={v}" for k, v in e.items()) or "default"
+)
+def test_recipe_sh_trains_the_settings_of_its_old_flags(env, tmp_path):
+    """``--recipe stack-large-image`` with the flags recipe.sh now passes is, setting by setting, the
+    TrainConfig its old command line gave, for the pretraining run q0 and a run q2 starting from it;
+    ARGS_OF only prints them (it makes no OUT folder)."""
+    if "OUT" in env:
+        env = {**env, "OUT": str(tmp_path / env["OUT"])}
+    out = Path(env["OUT"]) if "OUT" in env else ROOT / "runs/recipe_MVStackLarge-v1_300"
+    existed = out.exists()
+    for seed in (0, 2):
+        run = subprocess.run(
+            ["bash", str(ROOT / "scripts" / "recipe.sh")],
+            env={**os.environ, **env, "ARGS_OF": str(seed)},
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        new = run.stdout.splitlines()
+        assert new[:2] == ["--recipe", "stack-large-image"]
+        old = tyro.cli(TrainConfig, args=old_qlearn_flags(env, seed))
+        cfg = parse(new)
+        assert differences(cfg, old) == {}
+        assert cfg.recipe == "stack-large-image" and old.recipe is None
+    assert out.exists() == existed
