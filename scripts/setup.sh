@@ -17,6 +17,49 @@ have_gpu_vulkan() {
   done
   return 1
 }
+# apt_mirror SUITE [DIR]: "URI KEYRING" of the first enabled deb source this machine's apt reads
+# (DIR/sources.list, DIR/sources.list.d/*.list, then *.sources; DIR is /etc/apt) that serves SUITE;
+# KEYRING is "-" where the source names no keyring file; nothing where no source serves SUITE.
+apt_mirror() {
+  local suite=$1 dir=${2:-/etc/apt} f found
+  for f in "$dir/sources.list" "$dir"/sources.list.d/*.list; do
+    [ -f "$f" ] || continue
+    # one-line format: deb [option=value ...] URI SUITE COMPONENT...
+    found="$(awk -v suite="$suite" '
+      $1 == "deb" {
+        key = "-"; i = 2
+        if ($2 ~ /^\[/) {
+          for (; i <= NF; i++) {
+            if ($i ~ /signed-by=/) { key = $i; sub(/.*signed-by=/, "", key); sub(/\].*/, "", key) }
+            if ($i ~ /\]$/) break
+          }
+          i++
+        }
+        if ($(i + 1) == suite) { print $i, (key ~ /^\// ? key : "-"); exit }
+      }' "$f")"
+    if [ -n "$found" ]; then echo "$found"; return; fi
+  done
+  for f in "$dir"/sources.list.d/*.sources; do
+    [ -f "$f" ] || continue
+    # deb822 format: paragraphs of Types:, URIs:, Suites:, Signed-By: (a file, or a key inline) and Enabled:
+    found="$(awk -v suite="$suite" '
+      function flush() {
+        if (!done && types ~ / deb( |$)/ && suites ~ (" " suite "( |$)") && enabled != "no" && uri != "") {
+          print uri, (key ~ /^\// ? key : "-"); done = 1
+        }
+        types = suites = uri = key = enabled = ""
+      }
+      /^[ \t]*#/ { next }
+      /^[ \t]*$/ { flush(); next }
+      tolower($1) == "types:" { types = " " substr($0, index($0, ":") + 1) }
+      tolower($1) == "suites:" { suites = " " substr($0, index($0, ":") + 1) }
+      tolower($1) == "uris:" { uri = $2 }
+      tolower($1) == "signed-by:" { key = $2 }
+      tolower($1) == "enabled:" { enabled = tolower($2) }
+      END { flush() }' "$f")"
+    if [ -n "$found" ]; then echo "$found"; return; fi
+  done
+}
 mesa_version() { dpkg-query -W -f='${Version}' mesa-vulkan-drivers 2>/dev/null || true; }
 mesa_ok() {
   local v; v="$(mesa_version)"
@@ -34,14 +77,13 @@ else
   export DEBIAN_FRONTEND=noninteractive
   if [ "${VERSION_CODENAME:-}" = bookworm ]; then
     if ! grep -rqs "bookworm-backports" /etc/apt/sources.list /etc/apt/sources.list.d/; then
-      src=/etc/apt/sources.list.d/debian.sources
-      uri="http://deb.debian.org/debian"
-      if [ -f "$src" ]; then
-        uri="$(awk '/^URIs:/{print $2; exit}' "$src")"
-      fi
+      # the mirror (and keyring) this machine already uses for bookworm, never an address of our own
+      read -r uri key <<< "$(apt_mirror bookworm)" || true
+      [ -n "$uri" ] || die "no apt source of this machine serves bookworm, so there is no mirror to take bookworm-backports from; $hint"
+      [ "$key" != - ] || key=/usr/share/keyrings/debian-archive-keyring.gpg
       say "adding bookworm-backports ($uri)"
-      printf 'Types: deb\nURIs: %s\nSuites: bookworm-backports\nComponents: main\nSigned-By: /usr/share/keyrings/debian-archive-keyring.gpg\n' \
-        "$uri" > /etc/apt/sources.list.d/bookworm-backports.sources
+      printf 'Types: deb\nURIs: %s\nSuites: bookworm-backports\nComponents: main\nSigned-By: %s\n' \
+        "$uri" "$key" > /etc/apt/sources.list.d/bookworm-backports.sources
     fi
     apt-get update -qq
     apt-get install -y -qq -t bookworm-backports mesa-vulkan-drivers libvulkan1 >/dev/null
