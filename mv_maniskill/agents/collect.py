@@ -226,9 +226,9 @@ class Collector:
             raise ValueError("reset_seeds and starts are two ways to choose resets; give one")
         if disabled != (reset_seeds is not None or starts is not None):
             raise ValueError(
-                "reset_seeds (or starts) and a vector env with autoreset_mode DISABLED go together (the "
-                "collector then resets each finished env with the next seed); without them the env must "
-                f"autoreset (NEXT_STEP or SAME_STEP), got {self.mode.name}"
+                "reset_seeds and a vector env with autoreset_mode DISABLED go together, and so do starts "
+                "(the collector then resets each finished env with the next seed); without them the env "
+                f"must autoreset (NEXT_STEP or SAME_STEP), got {self.mode.name}"
             )
         self.starts = starts
         self.replayed = 0
