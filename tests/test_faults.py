@@ -49,28 +49,14 @@ TINY = [
 
 
 def tiny_config(tmp_path: Path, **kw) -> TrainConfig:
-    """The TrainConfig of ``TINY`` (what mv-train builds from those flags), with ``kw`` set."""
-    from mv_maniskill.agents.cem import CEMConfig
-    from mv_maniskill.agents.learner import LearnerConfig
+    """The TrainConfig of ``TINY`` (what mv-train builds from those flags): the synthetic-tiny recipe
+    with mv_dropout, 40 env steps and no progress bar or TensorBoard, with ``kw`` set."""
+    from mv_maniskill import recipes
 
     base = dict(
-        task="MVSynthetic-v0",
-        encoder="mv_dropout",
-        num_envs=2,
-        embed_dim=16,
-        channels=8,
-        synthetic_demos=20,
-        eval_episodes=4,
-        learner=LearnerConfig(batch_size=16),
-        learning_starts=32,
-        cem=CEMConfig(num_samples=16, num_elites=4),
-        progress=False,
-        tensorboard=False,
-        output_dir=tmp_path,
-        total_env_steps=40,
+        encoder="mv_dropout", progress=False, tensorboard=False, output_dir=tmp_path, total_env_steps=40
     )
-    base.update(kw)
-    return TrainConfig(**base)
+    return recipes.build("synthetic-tiny", **{**base, **kw})
 
 
 def one_line_error(capsys, *expected: str) -> str:

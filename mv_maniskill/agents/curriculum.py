@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from mv_maniskill import interface
 from mv_maniskill.data import EpisodeDir
 
 
@@ -60,7 +61,7 @@ class CurriculumConfig:
 
 @dataclass
 class Start:
-    """Where one episode starts: reset with ``seed``, then send ``prefix`` (k, 6) (no prefix: the
+    """Where one episode starts: reset with ``seed``, then send ``prefix`` (k, ACTION_DIM) (no prefix: the
     real initial state). ``demo`` is the demonstration's index (-1: none)."""
 
     seed: int
@@ -117,7 +118,7 @@ class ReverseCurriculum:
     def next_start(self) -> Start:
         if self.done or self.rng.random() < self.config.initial_fraction:
             self.fresh += 1
-            return Start(self.fresh, np.zeros((0, 6), np.float32))
+            return Start(self.fresh, np.zeros((0, interface.ACTION_DIM), np.float32))
         d = int(self.rng.integers(len(self.seeds)))
         acts = self.actions[d]
         return Start(self.seeds[d], acts[: max(0, len(acts) - self.back)], d)
