@@ -27,6 +27,7 @@ import torch
 
 from mv_maniskill import interface
 from mv_maniskill.agents.cem import CEMSampler
+from mv_maniskill.agents.curriculum import Start
 from mv_maniskill.agents.networks import QNetwork, obs_to_tensors
 from mv_maniskill.data import episode_arrays
 
@@ -186,6 +187,20 @@ def _final_obs(info: dict[str, Any]) -> dict[str, np.ndarray] | Any:
     return final
 
 
+class _SeedStarts:
+    """``reset_seeds`` as starts: each seed once, with no prefix; None once every seed is taken."""
+
+    def __init__(self, seeds: Iterable[int]):
+        self.seeds = iter(seeds)
+
+    def next_start(self) -> Start | None:
+        seed = next(self.seeds, None)
+        return None if seed is None else Start(int(seed), np.zeros((0, interface.ACTION_DIM), np.float32))
+
+    def report(self, start: Start, success: bool) -> None:
+        pass
+
+
 class Collector:
     """Steps a vector env with a policy and returns finished episodes in the episode-file format.
 
@@ -224,7 +239,10 @@ class Collector:
         disabled = self.mode == gym.vector.AutoresetMode.DISABLED
         if reset_seeds is not None and starts is not None:
             raise ValueError("reset_seeds and starts are two ways to choose resets; give one")
-        if disabled != (reset_seeds is not None or starts is not None):
+        self.restartable = reset_seeds is None  # a list of seeds, once taken, is not drawn again
+        if reset_seeds is not None:
+            starts = _SeedStarts(reset_seeds)
+        if disabled != (starts is not None):
             raise ValueError(
                 "reset_seeds and a vector env with autoreset_mode DISABLED go together, and so do starts "
                 "(the collector then resets each finished env with the next seed); without them the env "
@@ -241,29 +259,25 @@ class Collector:
         # the reset seed of each env's current episode (-1: begun by an autoreset); active: still collecting
         self.episode_seeds = np.full(n, -1, np.int64)
         self.active = np.ones(n, bool)
-        self.reset_seeds = None if reset_seeds is None else iter(reset_seeds)
         # with starts: each env's current start and the actions of its prefix still to send
-        self.current_starts: list[Any] = [None] * n
+        self.current_starts: list[Start | None] = [None] * n
         self.prefix: list[np.ndarray] = [np.zeros((0, interface.ACTION_DIM), np.float32)] * n
         if starts is not None:
             obs, _ = envs.reset(seed=[self._take_start(i) for i in range(n)])
-        elif self.reset_seeds is None:
-            obs, _ = envs.reset(seed=seed)
         else:
-            seeds = [next(self.reset_seeds, None) for _ in range(n)]
-            self.active = np.array([s is not None for s in seeds])
-            self.episode_seeds[self.active] = [s for s in seeds if s is not None]
-            obs, _ = envs.reset(seed=seeds)
+            obs, _ = envs.reset(seed=seed)
         self.obs = select_views(obs, self.view_idx, use_depth)
         self.buffers = [_EpisodeBuffer(_index(self.obs, i)) for i in range(n)]
 
-    def _take_start(self, i: int) -> int:
-        """Env ``i``'s next start from ``starts``: its prefix queued, its seed returned."""
+    def _take_start(self, i: int) -> int | None:
+        """Env ``i``'s next start from ``starts``: its prefix queued, its seed returned; None when
+        there is none left (the env then stops collecting)."""
         start = self.starts.next_start()
         self.current_starts[i] = start
-        self.prefix[i] = np.asarray(start.prefix, np.float32)
-        self.episode_seeds[i] = start.seed
-        return int(start.seed)
+        self.active[i] = start is not None
+        self.episode_seeds[i] = -1 if start is None else start.seed
+        self.prefix[i] = np.zeros((0, interface.ACTION_DIM), np.float32) if start is None else start.prefix
+        return None if start is None else int(start.seed)
 
     @property
     def exhausted(self) -> bool:
@@ -273,7 +287,7 @@ class Collector:
     def restart(self, seed: int) -> int:
         """Reset every env with ``seed`` (after something else, an evaluation, stepped them) and start
         fresh episodes; returns how many transitions of the unfinished episodes were dropped."""
-        if self.reset_seeds is not None:
+        if not self.restartable:
             raise ValueError("restart is for autoresetting envs; a collector with reset_seeds resets its own")
         dropped = sum(len(b.actions) for b in self.buffers)
         if self.starts is not None:  # fresh starts (the dropped ones are not reported)
@@ -317,10 +331,13 @@ class Collector:
 
     def step(self) -> list[tuple[int, dict[str, np.ndarray]]]:
         """One vector step; returns ``(env index, episode)`` for each episode it finished."""
-        actions, self.last_q = self.policy.act(self.obs)
-        if self.explore_config is not None:
-            actions = explore(actions, self.explore_config, self.rng)
         replaying = np.array([len(p) > 0 for p in self.prefix])
+        if replaying.all():  # every env sends a start's prefix: nothing for the policy to choose
+            actions = np.zeros((self.envs.num_envs, interface.ACTION_DIM), np.float32)
+        else:
+            actions, self.last_q = self.policy.act(self.obs)
+            if self.explore_config is not None:
+                actions = explore(actions, self.explore_config, self.rng)
         for i in np.flatnonzero(replaying):  # a start's prefix: its recorded action, then the next
             actions[i], self.prefix[i] = self.prefix[i][0], self.prefix[i][1:]
         obs, reward, term, trunc, info = self.envs.step(actions)
@@ -367,10 +384,10 @@ class Collector:
                     self.starts.report(self.current_starts[i], success)
                 if same_step:
                     self.buffers[i] = _EpisodeBuffer(_index(obs, i))
-                elif self.reset_seeds is None and self.starts is None:
+                elif self.starts is None:
                     self.pending_reset[i] = True
         ended = [i for i, _ in finished] + finished_prefix
-        if (self.reset_seeds is not None or self.starts is not None) and ended:
+        if self.starts is not None and ended:
             obs = self._reset_finished(ended)
         self.obs = obs
         return finished
@@ -383,12 +400,7 @@ class Collector:
         mask = np.zeros(self.envs.num_envs, bool)
         mask[ended] = True
         for i in ended:
-            if self.starts is not None:
-                seeds[i] = self._take_start(i)
-                continue
-            seeds[i] = next(self.reset_seeds, None)
-            self.active[i] = seeds[i] is not None
-            self.episode_seeds[i] = -1 if seeds[i] is None else seeds[i]
+            seeds[i] = self._take_start(i)
         new, _ = self.envs.reset(seed=seeds, options={"reset_mask": mask})
         new = select_views(new, self.view_idx, self.use_depth)
         for i in ended:
