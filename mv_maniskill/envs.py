@@ -27,6 +27,12 @@ from .tasks import check_task, is_simulated
 
 BACKENDS = ("cpu", "gpu")
 
+FRESH_SCENE: dict[str, int] = {"reconfiguration_freq": 1}
+"""Env settings for episodes that depend on their seed alone: a fresh PhysX scene at every reset. A
+reset restores every pose, velocity and drive target, yet the solver keeps history from earlier
+contacts, so in a reused scene an episode depends on the episodes before it in the process (what
+mv-collect records, and what a reverse curriculum replays from a recording, need this)."""
+
 
 def _cuda_available() -> bool:
     import torch

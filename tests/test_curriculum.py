@@ -11,7 +11,7 @@ from mv_maniskill import interface
 from mv_maniskill.agents.collect import Collector
 from mv_maniskill.agents.curriculum import CurriculumConfig, ReverseCurriculum
 from mv_maniskill.data import EpisodeDir
-from mv_maniskill.envs import make_vec_env
+from mv_maniskill.envs import FRESH_SCENE, make_vec_env
 from mv_maniskill.scripted import make_policy
 from mv_maniskill.scripted.vector import scripted_episodes
 
@@ -108,7 +108,7 @@ def oracle_demos(tmp_path_factory):
         root, {"task": TASK, "cameras": list(interface.CAMERAS), "resolution": 64, "obs_mode": "state"}
     )
     for i, ep in enumerate(
-        scripted_episodes(TASK, make_policy(TASK, "oracle"), [7, 8], obs_mode="state", reconfiguration_freq=1)
+        scripted_episodes(TASK, make_policy(TASK, "oracle"), [7, 8], obs_mode="state", **FRESH_SCENE)
     ):
         folder.write(i, ep)
     return root
@@ -122,7 +122,7 @@ def test_replayed_start_is_the_recorded_state(oracle_demos):
     cur = ReverseCurriculum.from_folder(oracle_demos, cfg)
     assert sorted(cur.seeds) == [7, 8]
     envs = make_vec_env(
-        TASK, 1, obs_mode="state", autoreset_mode=gym.vector.AutoresetMode.DISABLED, reconfiguration_freq=1
+        TASK, 1, obs_mode="state", autoreset_mode=gym.vector.AutoresetMode.DISABLED, **FRESH_SCENE
     )  # one env: the episodes finish in the order their starts were drawn
     try:
         col = Collector(envs, _Terminate(), [], starts=cur)

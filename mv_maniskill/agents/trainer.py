@@ -597,8 +597,10 @@ class Trainer:
             torch.set_num_threads(cfg.torch_threads)
         if cfg.curriculum.reverse:  # the collector resets each env itself, in a fresh scene as mv-collect
             # records (a reused scene carries contact state over, and the replayed prefix would drift)
+            from mv_maniskill.envs import FRESH_SCENE
+
             self.envs = make_envs(
-                cfg, cfg.num_envs, autoreset_mode=gym.vector.AutoresetMode.DISABLED, reconfiguration_freq=1
+                cfg, cfg.num_envs, autoreset_mode=gym.vector.AutoresetMode.DISABLED, **FRESH_SCENE
             )
         else:
             self.envs = make_envs(cfg, cfg.num_envs)

@@ -192,13 +192,13 @@ def _collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None)
 
 
 def env_kwargs(cfg: CollectConfig) -> dict:
-    """The env settings of a collection: a fresh PhysX scene every episode (``reconfiguration_freq=1``).
-    A reset restores every pose, velocity and drive target, yet the solver keeps history from earlier
-    contacts (impulses differed at the first grasp sub-step with all readable state equal), so without
-    it an episode depended on the episodes before it in the process and an extended folder differed
-    from an uninterrupted one (665 of 2,000 episodes). It costs 0.08 -> 0.22 s per state episode,
-    0.7 -> 1.4 s with 64 px RGB-D (measured under load)."""
-    return dict(obs_mode=cfg.obs_mode, cameras=cfg.cameras, resolution=cfg.resolution, reconfiguration_freq=1)
+    """The env settings of a collection: a fresh PhysX scene every episode (:data:`~mv_maniskill.envs.FRESH_SCENE`;
+    impulses differed at the first grasp sub-step with all readable state equal, so without it an
+    extended folder differed from an uninterrupted one in 665 of 2,000 episodes). It costs 0.08 -> 0.22 s
+    per state episode, 0.7 -> 1.4 s with 64 px RGB-D (measured under load)."""
+    from mv_maniskill.envs import FRESH_SCENE
+
+    return dict(obs_mode=cfg.obs_mode, cameras=cfg.cameras, resolution=cfg.resolution, **FRESH_SCENE)
 
 
 def main(argv: list[str] | None = None) -> int:
