@@ -184,6 +184,9 @@ def test_training_run_keeps_and_resumes_its_curriculum(tmp_path, oracle_demos, c
     # online episodes start inside the demonstrations: the first (back 1) is a single agent step long
     first = EpisodeDir(tmp_path / "cur" / "episodes").read(0)
     assert int(first["seed"]) in (7, 8) and len(first["action"]) <= 60 - 25
+    assert ck["collector"]["replayed"] > 0  # every start so far had a prefix (initial_fraction 0)
     assert main(args + ["--total-env-steps", "80", "--resume", str(tmp_path / "cur")]) == 0
     again = read_checkpoint(tmp_path / "cur" / "checkpoint.pt")
     assert again["env_steps"] >= 80 and again["curriculum"]["advances"] >= cur["advances"]
+    # the replayed steps are counted over the whole run, not from the resume
+    assert again["collector"]["replayed"] >= ck["collector"]["replayed"] + 1

@@ -301,16 +301,20 @@ class Collector:
 
     def state_dict(self) -> dict[str, Any]:
         """The exploration RNG and the acting policy's CEM generator (what a resumed run must restore
-        to act as an uninterrupted one would from the next reset on)."""
+        to act as an uninterrupted one would from the next reset on); with a start sampler, the
+        prefix steps replayed so far (so :attr:`replayed` counts the whole run)."""
         state: dict[str, Any] = {"rng": self.rng.bit_generator.state}
         if hasattr(self.policy, "generator"):
             state["policy_generator"] = self.policy.generator.get_state()
+        if self.restartable and self.starts is not None:
+            state["replayed"] = self.replayed
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.rng.bit_generator.state = state["rng"]
         if "policy_generator" in state:
             self.policy.generator.set_state(state["policy_generator"])
+        self.replayed = int(state.get("replayed", self.replayed))
 
     def _final_frames(self, final: Any):
         """``i -> env i's final observation`` (the agent's views) from a step's final observations:
