@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # A task from images as one timed job (Stacking I by default): the recipe of
-# results/stack_large__mv_dropout__all50_deep_viewmlp_*, from demonstrations to an ensemble of Q-learning
+# results/stack_large__*__recipe300_*, from demonstrations to an ensemble of Q-learning
 # seeds, with the wall time of every stage in $OUT/stages.csv.
 #   1. record DEMOS demonstrations (images, and the same episodes as state labels for pretraining);
 #   2. pretrain the mv_dropout towers and their state read-out on them (PRETRAIN steps), then Q-learn

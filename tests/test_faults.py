@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -138,10 +139,12 @@ def test_checkpoints_hold_plain_data_and_every_shipped_one_loads_with_weights_on
     ckpt = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert isinstance(ckpt["learner"]["numpy_rng"][1], list)
     assert plain_state({"a": (np.arange(3, dtype=np.uint32), np.float32(1.5))}) == {"a": ([0, 1, 2], 1.5)}
-    # the shipped runs load unchanged (one, from before, holds a numpy RNG key array: allowed); the
-    # count is exact (results/README.md lists the folders), so a checkpoint that goes missing fails here
+    # the shipped runs load unchanged (one, from before, holds a numpy RNG key array: allowed); their
+    # count is the one the index of results/ states, so a checkpoint that goes missing (or one added
+    # without its line in the index) fails here
     shipped = sorted(ROOT.glob("results/*/checkpoint.pt"))
-    assert len(shipped) == 68
+    stated = re.search(r"counts them \((\d+)\)", (ROOT / "results" / "README.md").read_text())
+    assert stated is not None and len(shipped) == int(stated.group(1))
     for path in shipped:
         ck = read_checkpoint(path)
         assert ck["learner"]["q"] and ck["config"]["task"]
