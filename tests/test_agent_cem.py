@@ -105,3 +105,29 @@ def test_enumerating_maximiser_finds_the_dominant_bits_and_the_sharp_peak():
     )
     assert not (coins[:, 3:] == torch.tensor([0.0, 1.0, 0.0])).all()
     assert sharp_q(coins).mean() < s.mean() - 0.2
+
+
+def needle(actions: torch.Tensor) -> torch.Tensor:
+    """1 within 5 mm (0.005) of NEEDLE with "close", 0 elsewhere: no sample of 32 x 3 finds it."""
+    d = (actions[..., :3] - NEEDLE).abs().max(-1).values
+    return ((d < 0.005) & (actions[..., 4] == 1) & (actions[..., 5] == 0)).float()
+
+
+NEEDLE = torch.tensor([0.123, -0.456, 0.789])
+
+
+@pytest.mark.parametrize("binary", ["distinct", "enumerate", "sample"])
+def test_a_proposal_wins_where_it_scores_best_and_loses_where_it_does_not(binary):
+    cem = CEMSampler(CEMConfig(binary=binary))
+    g = torch.Generator().manual_seed(0)
+    a, s = cem.select(needle, 8, g)
+    assert (s == 0).all()  # the search alone never lands within 5 mm of the needle
+    good = torch.cat([NEEDLE, torch.tensor([0.0, 1.0, 0.0])]).expand(8, 1, 6).clone()
+    good[1:, 0, 4] = 0.0  # only the first state's proposal closes the gripper: only it scores
+    a, s = cem.select(needle, 8, torch.Generator().manual_seed(0), proposals=good)
+    assert s[0] == 1 and torch.equal(a[0], good[0, 0])
+    assert (s[1:] == 0).all() and not (a[1:] == good[1:, 0]).all(-1).any()
+    # against a smooth objective, a poor proposal never replaces a better search result
+    far = torch.tensor([-1.0, 1.0, -1.0, 0.0, 1.0, 0.0]).expand(8, 1, 6)
+    a1, s1 = cem.select(move_quadratic, 8, torch.Generator().manual_seed(2), proposals=far)
+    assert (s1 > move_quadratic(far[:, 0])).all()

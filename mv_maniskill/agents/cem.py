@@ -80,13 +80,24 @@ class CEMSampler:
 
     @torch.no_grad()
     def select(
-        self, score_fn: ScoreFn, batch: int, generator: torch.Generator, device: torch.device | str = "cpu"
+        self,
+        score_fn: ScoreFn,
+        batch: int,
+        generator: torch.Generator,
+        device: torch.device | str = "cpu",
+        proposals: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
-        """Best actions (B, 6) and their scores (B,), one ``score_fn`` call per iteration."""
+        """Best actions (B, 6) and their scores (B,), one ``score_fn`` call per iteration.
+        ``proposals`` (B, P, 6), if given, are scored beside the first iteration's samples and win
+        where they score best (a proposer's actions, as :mod:`mv_maniskill.agents.bc`'s clone)."""
+        if proposals is not None:
+            proposals = proposals.detach().float().cpu().reshape(batch, -1, ACTION_DIM)
         if self.config.binary == "enumerate":
-            return self._select_enumerated(score_fn, batch, generator, device, BIT_COMBOS)
+            return self._select_enumerated(score_fn, batch, generator, device, BIT_COMBOS, None, proposals)
         if self.config.binary == "distinct":
-            return self._select_enumerated(score_fn, batch, generator, device, MOVE_COMBOS, TERMINATE_ACTIONS)
+            return self._select_enumerated(
+                score_fn, batch, generator, device, MOVE_COMBOS, TERMINATE_ACTIONS, proposals
+            )
         c = self.config
         n, nb = c.num_samples, ACTION_DIM - CONTINUOUS
         mean = torch.zeros(batch, 1, CONTINUOUS)
@@ -102,6 +113,8 @@ class CEMSampler:
                 cont = (mean + std * noise).clamp(-1, 1)
             bits = (torch.rand(batch, n, nb, generator=generator) < prob).float()
             actions = torch.cat([cont, bits], -1)
+            if it == 0 and proposals is not None:
+                actions = torch.cat([actions, proposals], 1)
             scores = score_fn(actions.to(device)).float().cpu()
             top = scores.topk(c.num_elites, dim=1)
             elites = actions.gather(1, top.indices[..., None].expand(-1, -1, ACTION_DIM))
@@ -121,9 +134,11 @@ class CEMSampler:
         device: torch.device | str,
         combos: Tensor,
         once: Tensor | None = None,
+        proposals: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """CEM over the displacement for each bit combination in ``combos`` (K, 3); the full actions
-        ``once`` (T, 6), if given, are scored in the first iteration only (beside the samples)."""
+        ``once`` (T, 6) and the per-state ``proposals`` (B, P, 6), if given, are scored in the first
+        iteration only (beside the samples; they compete for the best action, not for the elites)."""
         c = self.config
         n, nb = c.num_samples, ACTION_DIM - CONTINUOUS
         k = len(combos)
@@ -141,6 +156,8 @@ class CEMSampler:
             actions = torch.cat([cont, bits], -1).reshape(batch, k * n, ACTION_DIM)
             if it == 0 and once is not None:
                 actions = torch.cat([actions, once[None].expand(batch, -1, -1)], 1)
+            if it == 0 and proposals is not None:
+                actions = torch.cat([actions, proposals], 1)
             all_scores = score_fn(actions.to(device)).float().cpu()
             scores = all_scores[:, : k * n].reshape(batch, k, n)
             flat = all_scores.max(1)

@@ -97,7 +97,9 @@ def select_views(obs: Any, view_idx: Sequence[int], use_depth: bool) -> dict[str
 
 
 class QPolicy:
-    """Greedy CEM policy of a Q-network, optionally restricted to a subset of its views."""
+    """Greedy CEM policy of a Q-network, optionally restricted to a subset of its views; ``proposer``
+    (a module mapping the observation's state (B, D) to actions (B, 6), as
+    :class:`mv_maniskill.agents.bc.BCNet`'s ``act``) adds its action to CEM's candidates."""
 
     def __init__(
         self,
@@ -105,9 +107,11 @@ class QPolicy:
         cem: CEMSampler,
         generator: torch.Generator,
         view_mask: Sequence[bool] | None = None,
+        proposer=None,
     ):
         self.qnet, self.cem, self.generator = qnet, cem, generator
         self.view_mask = None if view_mask is None else torch.as_tensor(view_mask, dtype=torch.bool)
+        self.proposer = proposer
 
     @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -115,8 +119,11 @@ class QPolicy:
         self.qnet.eval()
         device = next(self.qnet.parameters()).device
         state = self.qnet.encode(obs_to_tensors(obs, device, self.qnet.uses_depth), self.view_mask)
+        proposals = None
+        if self.proposer is not None:
+            proposals = self.proposer(torch.as_tensor(obs["state"]))[:, None]
         a, s = self.cem.select(
-            lambda x: self.qnet.score(state, x), len(obs["gripper"]), self.generator, device
+            lambda x: self.qnet.score(state, x), len(obs["gripper"]), self.generator, device, proposals
         )
         return a.cpu().numpy(), torch.sigmoid(s).cpu().numpy()
 
