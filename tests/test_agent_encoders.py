@@ -281,3 +281,47 @@ def test_an_ensemble_scores_the_mean_probability_of_its_members():
         )
     with pytest.raises(ValueError, match="at least one"):
         QEnsemble([])
+
+
+def test_fine_state_features_are_the_tool_offsets_at_millimetre_scale_from_the_real_env():
+    from mv_maniskill.agents.encoders import FINE_SCALES, StateMLPFineEncoder
+    from mv_maniskill.envs import make_env
+
+    env = make_env("MVInsertion-v1", obs_mode="state")
+    try:
+        obs, _ = env.reset(seed=3)
+        parts = env.unwrapped.privileged_state()
+        rel = np.concatenate(
+            [
+                (parts[k] - parts["tcp_pos"].repeat(1, parts[k].shape[1] // 3)).numpy()[0]
+                for k in parts
+                if k != "tcp_pos"
+            ]
+        )
+    finally:
+        env.close()
+    assert obs.shape == (28,)  # gripper, tool (3), 3 blocks and the fixture (12), their offsets (12)
+    enc = StateMLPFineEncoder(1, 64, 16, state_dim=28)
+    assert enc.num_offsets == 12 and StateMLPFineEncoder.state_dim_of(enc.mlp[0].in_features) == 28
+    np.testing.assert_allclose(obs[-12:], rel, atol=1e-6)  # the last R columns are the tool offsets
+    f = enc.features(torch.as_tensor(obs)[None])[0]
+    np.testing.assert_allclose(f[:28].numpy(), obs * 10.0, rtol=1e-6)
+    np.testing.assert_allclose(f[28:40].numpy(), np.tanh(rel / FINE_SCALES[0]), atol=1e-5)
+    np.testing.assert_allclose(f[40:].numpy(), np.tanh(rel / FINE_SCALES[1]), atol=1e-5)
+    # a 1 mm offset near zero: 0.01 in decimetres, tanh(0.2) = 0.197 at the 5 mm scale
+    x = torch.zeros(1, 28)
+    x[0, -1] = 0.001
+    g = enc.features(x)[0]
+    assert g[27].item() == pytest.approx(0.01) and g[-1].item() == pytest.approx(0.1974, abs=1e-4)
+    with pytest.raises(ValueError, match="1 \\+ 3 \\+ 2R"):
+        StateMLPFineEncoder(1, 64, 16, state_dim=27)
+
+
+def test_a_fine_state_run_loads_with_its_state_size_read_from_its_weights(tmp_path):
+    from mv_maniskill.agents.encoders import ENCODERS
+
+    q = build_qnetwork("state_mlp_fine", 1, 64, embed_dim=8, state_dim=28)
+    width = q.encoder.mlp[0].in_features
+    assert width == 28 + 2 * 12
+    assert ENCODERS["state_mlp_fine"].state_dim_of(width) == 28
+    assert ENCODERS["state_mlp"].state_dim_of(28) == 28

@@ -291,6 +291,62 @@ class StateMLPEncoder(Encoder):
 
     STATE_SCALE = STATE_SCALE
 
+    @staticmethod
+    def state_dim_of(input_width: int) -> int:
+        """The state size whose features are ``input_width`` wide (how a checkpoint's weights say it)."""
+        return input_width
+
+
+FINE_SCALES = (0.02, 0.005)
+"""Metres: ``state_mlp_fine`` adds ``tanh(offset / scale)`` of the tool-relative offsets at each scale."""
+
+
+class StateMLPFineEncoder(StateMLPEncoder):
+    """``state_mlp_fine``: ``state_mlp`` with the tool-relative offsets (the state's last columns,
+    ``tcp_to_*``: see :meth:`mv_maniskill.tasks.base.MVBinEnv.privileged_state`) also given at
+    millimetre resolution, ``tanh(offset / s)`` for each ``s`` in :data:`FINE_SCALES` (2 cm and 5 mm:
+    1 mm moves the finer one by 0.2 near zero, against 0.01 in decimetres). For diagnosis only, as
+    ``state_mlp``: Insertion's seat leaves 4.5 mm a side, which a network reading decimetres must
+    resolve from input differences of 0.045.
+
+    The layout it relies on: the gripper bit, the tool position (3), the objects' positions (``R``
+    numbers), then each object's offset from the tool (the same ``R``), so ``R = (D - 4) / 2``."""
+
+    def __init__(
+        self,
+        num_views: int,
+        resolution: int,
+        embed_dim: int = EMBED_DIM,
+        channels: int = CHANNELS,
+        state_dim: int | None = None,
+    ):
+        if state_dim is None or state_dim < 6 or (state_dim - 4) % 2:
+            raise ValueError(
+                f"state_mlp_fine needs a state of 1 + 3 + 2R numbers (gripper, tool, objects, their "
+                f"offsets from the tool), got state_dim={state_dim!r}"
+            )
+        self.num_offsets = (state_dim - 4) // 2
+        super().__init__(num_views, resolution, embed_dim, channels, state_dim)
+        width = state_dim + len(FINE_SCALES) * self.num_offsets
+        self.mlp[0] = nn.Linear(width, 4 * embed_dim)
+        self.register_buffer("inv_scales", 1.0 / torch.tensor(FINE_SCALES))
+
+    @staticmethod
+    def state_dim_of(input_width: int) -> int:
+        return (input_width + 4) // 2  # D + 2R = 2D - 4
+
+    def features(self, state: Tensor) -> Tensor:
+        """(B, D + 2R): the scaled state and its fine offsets."""
+        rel = state[:, -self.num_offsets :]
+        fine = torch.tanh(rel[:, None, :] * self.inv_scales[:, None]).flatten(1)
+        return torch.cat([state * self.STATE_SCALE, fine], 1)
+
+    def forward(
+        self, state: Tensor, depth: Tensor | None = None, view_mask: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        ones = torch.ones(state.shape[0], 1, dtype=torch.bool, device=state.device)
+        return self.mlp(self.features(state))[:, None], ones
+
 
 class StateHead(nn.Module):
     """A linear read-out of the state from an encoder's embedding (mean over its heads' embeddings)."""
@@ -517,6 +573,7 @@ ENCODERS: dict[str, type[Encoder]] = {
     "mv_dropout": SensorDropoutEncoder,
     "mv_qagg": QAggregateEncoder,
     "state_mlp": StateMLPEncoder,
+    "state_mlp_fine": StateMLPFineEncoder,
 }
 SINGLE_VIEW_ENCODERS = frozenset(k for k, v in ENCODERS.items() if v.max_views == 1)
 PRIVILEGED_ENCODERS = frozenset(k for k, v in ENCODERS.items() if getattr(v, "privileged", False))

@@ -468,7 +468,9 @@ class RunFolder:
         if "encoder.readout.mean" in weights:
             state_dim = int(weights["encoder.readout.mean"].shape[0])
         elif "encoder.mlp.0.weight" in weights:
-            state_dim = int(weights["encoder.mlp.0.weight"].shape[1])
+            from mv_maniskill.agents.encoders import encoder_class
+
+            state_dim = encoder_class(cfg.encoder).state_dim_of(int(weights["encoder.mlp.0.weight"].shape[1]))
         qnet = cfg.build_qnetwork(state_dim)
         try:
             qnet.load_state_dict(weights)
