@@ -85,13 +85,25 @@ def test_wilson_interval_by_hand():
 
 def test_a_run_acting_with_its_own_cem_samples_is_evaluated_with_them(tmp_path, capsys):
     args = TINY + ["--output-dir", str(tmp_path), "--run-name", "a", "--total-env-steps", "40"]
-    assert train_main(args + ["--act-cem-samples", "8"]) == 0
+    acting = ["--act-cem-samples", "8", "--act-cem-iterations", "2", "--act-cem-min-std", "0.01"]
+    assert train_main(args + acting) == 0
     run = tmp_path / "a"
     assert main(["--run", str(run), "--episodes", "2", "--subsets", "left", "--no-progress"]) == 0
     (row,) = csv.DictReader((run / "eval_subsets.csv").open())
-    assert row["cem_samples"] == "8"  # the run trained its targets with 16 and acted with 8
+    # the run trained its targets with 16 samples x 3 iterations and acted with 8 x 2
+    assert (row["cem_samples"], row["cem_iterations"]) == ("8", "2")
+    from mv_maniskill.agents.run import load_run
+
+    cfg = load_run(run)[0]
+    assert (cfg.cem.num_samples, cfg.cem.iterations, cfg.cem.min_std) == (16, 3, 0.05)
+    c = cfg.act_cem().config
+    assert (c.num_samples, c.iterations, c.min_std) == (8, 2, 0.01)
     assert train_main(TINY + ["--output-dir", str(tmp_path), "--act-cem-samples", "2"]) == 2
     assert "act_cem_samples must be at least cem.num_elites=4" in capsys.readouterr().err
+    assert train_main(TINY + ["--output-dir", str(tmp_path), "--act-cem-min-std", "0"]) == 2
+    assert "act_cem_min_std must be in (0, 1]" in capsys.readouterr().err
+    assert train_main(TINY + ["--output-dir", str(tmp_path), "--act-cem-iterations", "0"]) == 2
+    assert "act_cem_iterations must be at least 1" in capsys.readouterr().err
 
 
 def test_an_interrupted_evaluation_redoes_only_its_unfinished_cells(run_dir, tmp_path, capsys):

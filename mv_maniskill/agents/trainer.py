@@ -199,6 +199,14 @@ class TrainConfig:
     """CEM samples when acting (collection, evaluation and mv-eval's default); None: cem.num_samples.
     With CQL's gap term on the state diagnosis, acting with 64 while the targets use 32 gave 89/100
     against 79/100; 64 in the targets too gave 32/100 (a max over more samples biases targets up)."""
+    act_cem_iterations: int | None = None
+    """CEM iterations when acting; None: cem.iterations."""
+    act_cem_min_std: float | None = None
+    """Floor on the acting CEM's standard deviation (action units; 0.01 = 1 mm); None: cem.min_std.
+    The action CEM returns is one of its samples, so this floor, with enough iterations to reach it,
+    bounds how precisely it acts: Insertion's seat leaves 4.5 mm a side, and the default 0.05 is 5 mm.
+    From 9 steps before the end of 20 successful Insertion demonstrations, a reverse-curriculum agent
+    solved 7 acting with 64 samples x 2 iterations and 0.05, 11 with 64 x 5 and 0.005."""
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     """Exploration while collecting."""
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
@@ -325,6 +333,14 @@ class TrainConfig:
             raise UsageError(
                 f"act_cem_samples must be at least cem.num_elites={self.cem.num_elites}, got {self.act_cem_samples}"
             )
+        if self.act_cem_iterations is not None and not self.act_cem_iterations >= 1:
+            raise UsageError(
+                f"act_cem_iterations must be at least 1 (or unset), got {self.act_cem_iterations}"
+            )
+        if self.act_cem_min_std is not None and not 0 < self.act_cem_min_std <= 1:
+            raise UsageError(
+                f"act_cem_min_std must be in (0, 1] action units (or unset), got {self.act_cem_min_std}"
+            )
         if self.dropout_all_views is not None:
             if self.encoder != "mv_dropout":
                 raise UsageError(f"dropout_all_views is a setting of mv_dropout, not of {self.encoder}")
@@ -426,10 +442,14 @@ class TrainConfig:
             )
 
     def act_cem(self) -> CEMSampler:
-        """The maximiser the agent acts with (``cem`` with ``act_cem_samples`` samples, if set)."""
-        if self.act_cem_samples is None:
-            return CEMSampler(self.cem)
-        return CEMSampler(dataclasses.replace(self.cem, num_samples=self.act_cem_samples))
+        """The maximiser the agent acts with: ``cem`` with ``act_cem_samples``, ``act_cem_iterations``
+        and ``act_cem_min_std`` where they are set."""
+        act = {
+            "num_samples": self.act_cem_samples,
+            "iterations": self.act_cem_iterations,
+            "min_std": self.act_cem_min_std,
+        }
+        return CEMSampler(dataclasses.replace(self.cem, **{k: v for k, v in act.items() if v is not None}))
 
     def build_qnetwork(self, state_dim: int | None = None):
         """The Q-network this configuration describes (``state_dim`` for ``state_mlp`` and for
