@@ -281,9 +281,10 @@ class ScriptedActor:
         return self.policy.act(self.env), np.zeros(1)
 
 
-def run_episode(env, policy, select, seed: int, trace: bool = False) -> dict:
+def run_episode(env, policy, select, seed: int, trace: bool = False, prefix=None) -> dict:
     """One episode of ``policy`` (``act(select(obs)) -> (actions, q)``, batched; an optional
-    ``reset(seed)``) from the reset with ``seed``, its milestones tracked."""
+    ``reset(seed)``) from the reset with ``seed``, its milestones tracked; ``prefix`` (T, 6): actions
+    sent before the policy takes over (a demonstration's, replayed), tracked as the policy's steps."""
     from mv_maniskill.interface import TERMINATE
 
     u = env.unwrapped
@@ -300,8 +301,11 @@ def run_episode(env, policy, select, seed: int, trace: bool = False) -> dict:
         closed = bool(u.gripper_closed()[0])
         tracker.update(u, t, closed, closed_prev and not closed)
         closed_prev = closed
-        a, q = policy.act(select(obs))
-        a, q = np.asarray(a[0]), float(q[0])
+        if prefix is not None and t < len(prefix):
+            a, q = np.asarray(prefix[t], np.float32), float("nan")
+        else:
+            a, q = policy.act(select(obs))
+            a, q = np.asarray(a[0]), float(q[0])
         if trace:
             tcp = u.agent.tcp_pos[0].cpu().numpy()
             steps.append((t, tcp, tracker.candidates(u), a, q, closed))
@@ -421,7 +425,7 @@ def main() -> None:
     p.add_argument(
         "--policy",
         nargs="+",
-        choices=("run", "oracle", "demo"),
+        choices=("run", "oracle", "demo", "bc"),
         default=None,
         help="policies to diagnose, each on the same seeds (default: run with --run, else oracle)",
     )
@@ -432,12 +436,36 @@ def main() -> None:
         default=EVAL_SEED,
         help="first episode seed (default: mv-eval's, interface.EVAL_SEED)",
     )
+    p.add_argument(
+        "--start-back",
+        type=int,
+        default=None,
+        help="start each episode this many steps before the end of a successful demonstration of --demo-dir "
+        "(its seed, its actions replayed in a fresh scene), as the reverse curriculum does",
+    )
+    p.add_argument("--demo-dir", type=Path, default=None, help="demonstrations for --start-back")
+    p.add_argument(
+        "--cem-iterations", type=int, default=None, help="acting CEM iterations (default: the run's)"
+    )
+    p.add_argument(
+        "--cem-min-std", type=float, default=None, help="acting CEM std floor (default: the run's)"
+    )
+    p.add_argument(
+        "--bc",
+        type=Path,
+        default=None,
+        help="a behaviour clone (scripts/bc_probe.py's .bc.pt) for --policy bc",
+    )
     p.add_argument("--trace", type=int, default=0, help="episodes per policy to print step by step")
     p.add_argument(
         "--cem-samples", type=int, default=None, help="acting CEM samples (default: the run's, as mv-eval)"
     )
     args = p.parse_args()
     policies = args.policy or (["run"] if args.run else ["oracle"])
+    if (args.start_back is None) != (args.demo_dir is None):
+        p.error("--start-back and --demo-dir go together")
+    if args.start_back is not None and set(policies) - {"run", "bc"}:
+        p.error("--start-back is for --policy run or bc (a scripted policy plans from the initial state)")
     if args.run is None and (args.task is None or "run" in policies):
         p.error("give --run, or --task with --policy oracle/demo")
 
@@ -456,6 +484,23 @@ def main() -> None:
         env_kwargs = dict(
             obs_mode=cfg.obs_mode, cameras=cfg.views, resolution=cfg.resolution, step_penalty=cfg.step_penalty
         )
+    starts = None
+    if args.start_back is not None:
+        from mv_maniskill.data import EpisodeDir
+        from mv_maniskill.envs import FRESH_SCENE
+
+        demos = EpisodeDir(args.demo_dir)
+        starts = []
+        for i in demos.indices():
+            ep = demos.read(i, ("action", "seed", "success"))
+            if bool(ep["success"]) and len(ep["action"]) > args.start_back:
+                starts.append((int(ep["seed"]), ep["action"][: len(ep["action"]) - args.start_back]))
+            if len(starts) == args.episodes:
+                break
+        env_kwargs.update(FRESH_SCENE)  # a replayed prefix matches its recording only in a fresh scene
+        print(
+            f"starting {args.start_back} steps before the end of {len(starts)} successful demonstrations of {args.demo_dir}"
+        )
     print(f"{task}, {args.episodes} episodes from seed {args.seed}, env {env_kwargs}")
     for kind in policies:
         env = make_env(task, **env_kwargs)
@@ -464,7 +509,10 @@ def main() -> None:
             from mv_maniskill.agents.collect import QPolicy, select_views
             from mv_maniskill.cli.evaluate import acting_cem
 
-            policy = QPolicy(qnet, acting_cem(cfg, args.cem_samples), torch.Generator().manual_seed(0))
+            cem = acting_cem(cfg, args.cem_samples, args.cem_iterations)
+            if args.cem_min_std is not None:
+                cem.config.min_std = args.cem_min_std
+            policy = QPolicy(qnet, cem, torch.Generator().manual_seed(0))
 
             def select(obs):
                 batched = {k: v[None] for k, v in obs.items()} if isinstance(obs, dict) else obs[None]
@@ -472,8 +520,21 @@ def main() -> None:
 
             header = (
                 f"{task}, greedy agent {args.run} (encoder {cfg.encoder}, {env_steps} env steps, "
-                f"CEM {policy.cem.config.num_samples} samples x {policy.cem.config.iterations} iterations)"
+                f"CEM {policy.cem.config.num_samples} samples x {policy.cem.config.iterations} iterations, "
+                f"std floor {policy.cem.config.min_std})"
             )
+        elif kind == "bc":
+            from mv_maniskill.agents.bc import BCPolicy, load_bc
+            from mv_maniskill.agents.collect import select_views
+
+            if args.bc is None:
+                p.error("--policy bc needs --bc FILE")
+            policy = BCPolicy(load_bc(args.bc))
+
+            def select(obs):
+                return select_views(obs[None], [0], False)
+
+            header = f"{task}, behaviour clone {args.bc}"
         else:
             policy = ScriptedActor(env, make_policy(task, kind, 1, seed=args.seed))
             header = f"{task}, scripted {kind}"
@@ -481,13 +542,24 @@ def main() -> None:
             def select(obs):
                 return obs
 
-        eps = [
-            run_episode(env, policy, select, args.seed + i, trace=i < args.trace)
-            for i in range(args.episodes)
-        ]
+        if starts is None:
+            eps = [
+                run_episode(env, policy, select, args.seed + i, trace=i < args.trace)
+                for i in range(args.episodes)
+            ]
+        else:
+            eps = [
+                run_episode(env, policy, select, seed, trace=i < args.trace, prefix=prefix)
+                for i, (seed, prefix) in enumerate(starts)
+            ]
         env.close()
         wall = time.perf_counter() - t0
-        print(report(eps, f"{header}, {len(eps)} episodes from seed {args.seed}, {wall:.0f} s"), flush=True)
+        where = (
+            f"seed {args.seed}"
+            if starts is None
+            else f"{args.start_back} steps before the end of demonstrations"
+        )
+        print(report(eps, f"{header}, {len(eps)} episodes from {where}, {wall:.0f} s"), flush=True)
         for e in eps[: args.trace]:
             print(trace_text(e))
 
