@@ -131,3 +131,17 @@ def test_a_proposal_wins_where_it_scores_best_and_loses_where_it_does_not(binary
     far = torch.tensor([-1.0, 1.0, -1.0, 0.0, 1.0, 0.0]).expand(8, 1, 6)
     a1, s1 = cem.select(move_quadratic, 8, torch.Generator().manual_seed(2), proposals=far)
     assert (s1 > move_quadratic(far[:, 0])).all()
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (dict(min_std=0.0), "min_std must be in \\(0, 1\\]"),
+        (dict(min_std=float("nan")), "min_std must be in"),
+        (dict(min_prob=0.5), "min_prob must be in \\[0, 0.5\\)"),
+        (dict(min_prob=float("nan")), "min_prob must be in"),
+    ],
+)
+def test_cem_floors_out_of_range_are_refused(bad, message):
+    with pytest.raises(ValueError, match=message):
+        CEMConfig(**bad)

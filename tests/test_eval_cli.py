@@ -55,13 +55,43 @@ def test_eval_writes_one_row_per_subset(run_dir, capsys):
 
 
 def test_eval_cem_can_be_overridden_and_bad_values_are_one_line(run_dir, tmp_path, capsys):
-    args = ["--run", str(run_dir), "--episodes", "2", "--subsets", "left", "--no-progress"]
-    assert main(args + ["--cem-samples", "8", "--cem-iterations", "2", "--out", str(tmp_path)]) == 0
+    args = [
+        "--run",
+        str(run_dir),
+        "--episodes",
+        "2",
+        "--subsets",
+        "left",
+        "--no-progress",
+        "--out",
+        str(tmp_path),
+    ]
+    coarse = args + ["--cem-samples", "8", "--cem-iterations", "2"]
+    assert main(coarse) == 0
     (row,) = csv.DictReader((tmp_path / "eval_subsets.csv").open())
-    assert (row["cem_samples"], row["cem_iterations"]) == ("8", "2")
-    assert main(args + ["--cem-samples", "2", "--out", str(tmp_path)]) == 2  # fewer than the 4 elites
+    assert (row["cem_samples"], row["cem_iterations"], row["cem_min_std"]) == ("8", "2", "0.05")
+    # a finer std floor is another cell beside it; the same one again is reused, not re-evaluated
+    assert main(coarse + ["--cem-min-std", "0.005"]) == 0
+    rows = list(csv.DictReader((tmp_path / "eval_subsets.csv").open()))
+    assert sorted(r["cem_min_std"] for r in rows) == ["0.005", "0.05"]
+    capsys.readouterr()
+    assert main(coarse + ["--cem-min-std", "0.005"]) == 0
+    assert "reusing 1 finished cell" in capsys.readouterr().out
+    # a row written before the column existed was evaluated with the floor of 0.05: it is reused
+    old = [r for r in rows if r["cem_min_std"] == "0.05"]
+    del old[0]["cem_min_std"]
+    with (tmp_path / "eval_subsets.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(old[0]))
+        w.writeheader()
+        w.writerows(old)
+    assert main(coarse) == 0
+    assert "reusing 1 finished cell" in capsys.readouterr().out
+    assert main(args + ["--cem-samples", "2"]) == 2  # fewer than the 4 elites
     err = capsys.readouterr().err.strip()
     assert "num_elites <= num_samples" in err and "\n" not in err
+    assert main(args + ["--cem-min-std", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "CEM min_std must be in (0, 1]" in err and "\n" not in err
 
 
 def test_eval_errors_are_one_line(run_dir, tmp_path, capsys):

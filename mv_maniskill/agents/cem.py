@@ -62,6 +62,10 @@ class CEMConfig:
     def __post_init__(self) -> None:
         if not 0 < self.num_elites <= self.num_samples or self.iterations < 1:
             raise ValueError(f"CEM needs 0 < num_elites <= num_samples and iterations >= 1, got {self}")
+        if not 0 < self.min_std <= 1:  # written so that NaN fails
+            raise ValueError(f"CEM min_std must be in (0, 1] action units, got {self.min_std}")
+        if not 0 <= self.min_prob < 0.5:
+            raise ValueError(f"CEM min_prob must be in [0, 0.5), got {self.min_prob}")
         if self.binary not in BINARY_MODES:
             raise ValueError(
                 f"unknown CEM binary mode {self.binary!r}; valid modes are {', '.join(BINARY_MODES)}"

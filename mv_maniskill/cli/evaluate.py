@@ -58,6 +58,10 @@ class EvalConfig:
     the Q-function more closely at a cost in time per step (``scripts/cem_regret.py`` measures both)."""
     cem_iterations: int | None = None
     """CEM iterations when acting (default: the run's own setting)."""
+    cem_min_std: float | None = None
+    """Floor on the acting CEM's standard deviation, in action units (default: the run's
+    act_cem_min_std, else its cem's 0.05, i.e. 5 mm); with enough iterations 0.005 acts to half a
+    millimetre, which doubled an Insertion agent's success near the seat (docs/results.md)."""
     camera_noise: float | None = None
     """Std of the per-episode noise on each camera's eye, look-at point and up vector at evaluation
     (default: the task's 0.01, what training saw; larger values test drift beyond training)."""
@@ -112,15 +116,24 @@ def parse_subsets(names: tuple[str, ...], views: tuple[str, ...]) -> list[tuple[
     return out
 
 
-def acting_cem(tcfg, samples: int | None = None, iterations: int | None = None):
-    """The maximiser a run (a :func:`load_run` config) acts with: its ``act_cem_samples``, else its
-    ``cem``; ``samples`` and ``iterations`` override it."""
+def acting_cem(tcfg, samples: int | None = None, iterations: int | None = None, min_std: float | None = None):
+    """The maximiser a run (a :func:`load_run` config) acts with (:meth:`TrainConfig.act_cem`);
+    ``samples``, ``iterations`` and ``min_std`` override it."""
     from mv_maniskill.agents.cem import CEMSampler
 
     c = tcfg.act_cem().config
     return CEMSampler(
-        dataclasses.replace(c, num_samples=samples or c.num_samples, iterations=iterations or c.iterations)
+        dataclasses.replace(
+            c,
+            num_samples=samples or c.num_samples,
+            iterations=iterations or c.iterations,
+            min_std=c.min_std if min_std is None else min_std,
+        )
     )
+
+
+LEGACY_ROW_SETTINGS = {"cem_min_std": "0.05"}
+"""What rows written before a setting was a column were evaluated with."""
 
 
 EVAL_COLUMNS = ("views", "episodes", "success", "wilson_low", "wilson_high")
@@ -204,7 +217,7 @@ def _run(cfg: EvalConfig, out: Path, tcfg, qnet, env_steps: int, members: list[P
     else:
         subsets = parse_subsets(cfg.subsets, tcfg.views)
     tcfg.backend = cfg.backend
-    cem = acting_cem(tcfg, cfg.cem_samples, cfg.cem_iterations)
+    cem = acting_cem(tcfg, cfg.cem_samples, cfg.cem_iterations, cfg.cem_min_std)
     same = dict(
         seed=str(cfg.seed),
         checkpoint=digest,
@@ -212,6 +225,7 @@ def _run(cfg: EvalConfig, out: Path, tcfg, qnet, env_steps: int, members: list[P
         episodes=str(cfg.episodes),
         cem_samples=str(cem.config.num_samples),
         cem_iterations=str(cem.config.iterations),
+        cem_min_std=str(cem.config.min_std),
         camera_noise="" if cfg.camera_noise is None else str(cfg.camera_noise),
         bin_noise="" if cfg.bin_noise is None else str(cfg.bin_noise),
     )
@@ -219,7 +233,10 @@ def _run(cfg: EvalConfig, out: Path, tcfg, qnet, env_steps: int, members: list[P
     stored = read_rows(out / "eval_subsets.csv")
 
     def settings_match(r: dict[str, str]) -> bool:
-        return all(r.get(k) == v for k, v in same.items())
+        def stored_setting(k: str):  # a row from before a column existed has it empty or absent
+            return r.get(k) or LEGACY_ROW_SETTINGS.get(k, r.get(k))
+
+        return all(stored_setting(k) == v for k, v in same.items())
 
     done = {r["views"]: parse_row(r) for r in stored if cfg.video == 0 and settings_match(r)}
     # rows of other settings (or of subsets not evaluated now) stay as they are: a row is keyed by
@@ -288,6 +305,7 @@ def _run(cfg: EvalConfig, out: Path, tcfg, qnet, env_steps: int, members: list[P
                     wall_s=time.perf_counter() - t,
                     cem_samples=cem.config.num_samples,
                     cem_iterations=cem.config.iterations,
+                    cem_min_std=cem.config.min_std,
                     seed=cfg.seed,
                     checkpoint=digest,
                     backend=cfg.backend,
