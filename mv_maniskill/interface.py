@@ -58,7 +58,7 @@ TRAIN_EVAL_SEED = 1_000_000
 start at 0, so none of them is an evaluation scene."""
 EVAL_SEED = 2_000_000
 """First reset seed of ``mv-eval`` (and ``scripts/greedy_diagnosis.py``) by default: scenes no training
-run evaluates on. The README's reported figures use 3,000,000+ (where settings were chosen) and
+run evaluates on. The reported figures (docs/results.md) use 3,000,000+ (where settings were chosen) and
 4,000,000+ (used once per report)."""
 DEFAULT_MAX_STEP = 0.1
 """Metres of end-effector displacement per unit of action. 10 cm (it was 5 cm) brings the oracle from

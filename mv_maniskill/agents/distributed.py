@@ -70,7 +70,7 @@ def local_ray_kwargs(num_cpus: int | None, environ: dict[str, str] | None = None
     token in ``~/.ray/auth_token``; no dashboard (no HTTP server); no log streaming. Ray's servers
     listen on every interface all the same: ``ray.init`` turns a loopback ``_node_ip_address``
     into the host's address (measured with ray 2.61), so a machine on an untrusted network needs
-    its firewall (README). ``RayUnavailable`` when ``RAY_AUTH_MODE=disabled`` asks for a cluster
+    its firewall (docs/scaling.md). ``RayUnavailable`` when ``RAY_AUTH_MODE=disabled`` asks for a cluster
     without authentication."""
     environ = os.environ if environ is None else environ
     if environ.get("RAY_AUTH_MODE", "token").lower() != "token":

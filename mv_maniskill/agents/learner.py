@@ -1,7 +1,7 @@
 """The QT-Opt update step: online Q-network, two target networks, Adam, checkpointable state.
 
 Beyond QT-Opt's clipped double-Q targets, the field's sample-efficiency recipes are options here
-(each measured in the README's ablation): n-step returns and the Monte-Carlo lower bound
+(each measured in the ablation of docs/recipe.md): n-step returns and the Monte-Carlo lower bound
 (:mod:`.targets`, with the replay), random-shift augmentation (:mod:`.augment`), and a conservative
 term that regresses the Q-values of uniformly random actions toward 0, the lowest return
 (Q-Transformer's treatment of actions the data never tried), against over-estimation.
