@@ -68,9 +68,7 @@ def main() -> int:
             raise SystemExit(
                 f"{args.run} is a {tcfg.task} {tcfg.obs_mode} run; this probe needs a {args.task} state run"
             )
-        cem = acting_cem(tcfg, args.cem_samples, args.cem_iterations)
-        if args.cem_min_std is not None:
-            cem.config.min_std = args.cem_min_std
+        cem = acting_cem(tcfg, args.cem_samples, args.cem_iterations, args.cem_min_std)
         gen = lambda: torch.Generator().manual_seed(args.seed)  # noqa: E731
         policies += [
             ("qtopt", QPolicy(qnet, cem, gen()), cem),

@@ -509,9 +509,7 @@ def main() -> None:
             from mv_maniskill.agents.collect import QPolicy, select_views
             from mv_maniskill.cli.evaluate import acting_cem
 
-            cem = acting_cem(cfg, args.cem_samples, args.cem_iterations)
-            if args.cem_min_std is not None:
-                cem.config.min_std = args.cem_min_std
+            cem = acting_cem(cfg, args.cem_samples, args.cem_iterations, args.cem_min_std)
             policy = QPolicy(qnet, cem, torch.Generator().manual_seed(0))
 
             def select(obs):
