@@ -55,17 +55,8 @@ def test_eval_writes_one_row_per_subset(run_dir, capsys):
 
 
 def test_eval_cem_can_be_overridden_and_bad_values_are_one_line(run_dir, tmp_path, capsys):
-    args = [
-        "--run",
-        str(run_dir),
-        "--episodes",
-        "2",
-        "--subsets",
-        "left",
-        "--no-progress",
-        "--out",
-        str(tmp_path),
-    ]
+    args = ["--run", str(run_dir), "--episodes", "2", "--subsets", "left", "--no-progress"]
+    args += ["--out", str(tmp_path)]
     coarse = args + ["--cem-samples", "8", "--cem-iterations", "2"]
     assert main(coarse) == 0
     (row,) = csv.DictReader((tmp_path / "eval_subsets.csv").open())

@@ -107,8 +107,7 @@ def fit_bc(
     torch.manual_seed(c.seed)
     s = torch.as_tensor(states)
     a = torch.as_tensor(actions)
-    # one command target per step: open or close (the one on), terminate
-    bits = a[:, CONTINUOUS:].clone()
+    bits = a[:, CONTINUOUS:]  # the open, close and terminate targets, 0 or 1
     net = BCNet(s.shape[1], c.hidden)
     opt = torch.optim.AdamW(net.parameters(), lr=c.lr, weight_decay=c.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, c.updates)

@@ -279,17 +279,27 @@ class StateMLPEncoder(Encoder):
         if state_dim is None or state_dim < 1:
             raise ValueError("state_mlp needs the size of the state observation (state_dim)")
         self.state_dim = state_dim
+        width = self.input_width(state_dim)
         self.mlp = nn.Sequential(
-            nn.Linear(state_dim, 4 * embed_dim), nn.ReLU(), nn.Linear(4 * embed_dim, embed_dim)
+            nn.Linear(width, 4 * embed_dim), nn.ReLU(), nn.Linear(4 * embed_dim, embed_dim)
         )
+
+    def features(self, state: Tensor) -> Tensor:
+        """What the MLP reads: the state in decimetres."""
+        return state * self.STATE_SCALE
 
     def forward(
         self, state: Tensor, depth: Tensor | None = None, view_mask: Tensor | None = None
     ) -> tuple[Tensor, Tensor]:
         ones = torch.ones(state.shape[0], 1, dtype=torch.bool, device=state.device)
-        return self.mlp(state * self.STATE_SCALE)[:, None], ones
+        return self.mlp(self.features(state))[:, None], ones
 
     STATE_SCALE = STATE_SCALE
+
+    @staticmethod
+    def input_width(state_dim: int) -> int:
+        """Width of :meth:`features` for a state of ``state_dim`` numbers."""
+        return state_dim
 
     @staticmethod
     def state_dim_of(input_width: int) -> int:
@@ -327,25 +337,22 @@ class StateMLPFineEncoder(StateMLPEncoder):
             )
         self.num_offsets = (state_dim - 4) // 2
         super().__init__(num_views, resolution, embed_dim, channels, state_dim)
-        width = state_dim + len(FINE_SCALES) * self.num_offsets
-        self.mlp[0] = nn.Linear(width, 4 * embed_dim)
         self.register_buffer("inv_scales", 1.0 / torch.tensor(FINE_SCALES))
 
     @staticmethod
+    def input_width(state_dim: int) -> int:
+        return state_dim + len(FINE_SCALES) * ((state_dim - 4) // 2)
+
+    @staticmethod
     def state_dim_of(input_width: int) -> int:
-        return (input_width + 4) // 2  # D + 2R = 2D - 4
+        s = len(FINE_SCALES)  # input_width = D + s (D - 4) / 2
+        return (2 * input_width + 4 * s) // (2 + s)
 
     def features(self, state: Tensor) -> Tensor:
         """(B, D + 2R): the scaled state and its fine offsets."""
         rel = state[:, -self.num_offsets :]
         fine = torch.tanh(rel[:, None, :] * self.inv_scales[:, None]).flatten(1)
         return torch.cat([state * self.STATE_SCALE, fine], 1)
-
-    def forward(
-        self, state: Tensor, depth: Tensor | None = None, view_mask: Tensor | None = None
-    ) -> tuple[Tensor, Tensor]:
-        ones = torch.ones(state.shape[0], 1, dtype=torch.bool, device=state.device)
-        return self.mlp(self.features(state))[:, None], ones
 
 
 class StateHead(nn.Module):
