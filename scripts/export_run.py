@@ -1,29 +1,28 @@
 """Copy what is worth keeping of a run folder into ``results/<name>/``: a slim checkpoint (config,
 counters and the online Q-network's weights only, which ``mv-eval`` reads), ``config.json``,
 ``metrics.csv``, ``learning_curve.png`` and the command that made it. Never the episode files.
+``--share ENSEMBLE`` stores the weights an ensemble's members hold identically (their frozen towers
+and read-out) once, in the ensemble's folder, and leaves each member only its own.
 
 Usage: .venv/bin/python scripts/export_run.py RUN_DIR results/NAME --command "mv-train ..."
+       .venv/bin/python scripts/export_run.py --share results/NAME_ensemble5
 """
 
 from __future__ import annotations
 
 import argparse
 import shutil
+import sys
 from pathlib import Path
 
 import torch
 
-from mv_maniskill.agents.run import plain_state, read_checkpoint
-from mv_maniskill.data import atomic_write_bytes, atomic_write_text
+from mv_maniskill.agents.run import UsageError, plain_state, read_checkpoint, share_weights
+from mv_maniskill.data import atomic_write_bytes, atomic_write_text, first_line, read_json
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("run", type=Path)
-    p.add_argument("out", type=Path)
-    p.add_argument("--command", default="", help="the command that produced the run, recorded verbatim")
-    args = p.parse_args()
-    ckpt = read_checkpoint(args.run / "checkpoint.pt")  # weights_only: no code of the file runs
+def export(run: Path, out: Path, command: str) -> None:
+    ckpt = read_checkpoint(run / "checkpoint.pt")  # weights_only: no code of the file runs
     slim = {
         "config": ckpt["config"],
         "env_steps": ckpt["env_steps"],
@@ -31,18 +30,58 @@ def main() -> None:
         "wall_s": ckpt.get("wall_s", 0.0),
         "learner": {"q": ckpt["learner"]["q"], "updates": ckpt["learner"]["updates"]},
     }
-    args.out.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(args.out / "checkpoint.pt", lambda f: torch.save(plain_state(slim), f))
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(out / "checkpoint.pt", lambda f: torch.save(plain_state(slim), f))
     for name in ("config.json", "metrics.csv", "learning_curve.png", "eval_subsets.csv", "eval_subsets.png"):
-        if (args.run / name).exists():
-            shutil.copyfile(args.run / name, args.out / name)
-    if args.command:
-        atomic_write_text(args.out / "command.txt", args.command.strip() + "\n")
-    size = sum(f.stat().st_size for f in args.out.iterdir()) / 2**20
+        if (run / name).exists():
+            shutil.copyfile(run / name, out / name)
+    if command:
+        atomic_write_text(out / "command.txt", command.strip() + "\n")
+    size = sum(f.stat().st_size for f in out.iterdir()) / 2**20
     print(
-        f"wrote {args.out} ({size:.1f} MiB): {ckpt['env_steps']} env steps, {ckpt['learner']['updates']} updates"
+        f"wrote {out} ({size:.1f} MiB): {ckpt['env_steps']} env steps, {ckpt['learner']['updates']} updates"
     )
 
 
+def share(ensemble: Path) -> None:
+    spec = ensemble / "ensemble.json"
+    if not spec.is_file():
+        raise UsageError(
+            f"{ensemble} holds no ensemble.json; pass an ensemble folder written by mv-eval --ensemble"
+        )
+    members = read_json(spec, "ensemble.json").get("members")
+    if not isinstance(members, list) or not all(isinstance(m, str) for m in members):
+        raise UsageError(f"{spec} lists no members (expected {{'members': [run folders]}})")
+    paths = [(ensemble / m / "checkpoint.pt").resolve() for m in members]
+    before = sum(p.stat().st_size for p in paths if p.is_file())
+    shared, size = share_weights(paths, ensemble)
+    after = sum(p.stat().st_size for p in paths) + size
+    print(
+        f"wrote {shared} ({size / 2**20:.1f} MiB); {len(paths)} members {before / 2**20:.1f} -> {after / 2**20:.1f} MiB"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("run", type=Path, nargs="?")
+    p.add_argument("out", type=Path, nargs="?")
+    p.add_argument("--command", default="", help="the command that produced the run, recorded verbatim")
+    p.add_argument("--share", type=Path, metavar="ENSEMBLE", help="share the members' common weights once")
+    args = p.parse_args(argv)
+    try:
+        if args.share is not None:
+            if args.run is not None:
+                raise UsageError("--share takes an ensemble folder and no RUN_DIR or OUT")
+            share(args.share)
+        elif args.run is None or args.out is None:
+            raise UsageError("pass RUN_DIR and results/NAME, or --share ENSEMBLE")
+        else:
+            export(args.run, args.out, args.command)
+    except (UsageError, ValueError, OSError) as e:
+        print(f"export_run.py: error: {first_line(e)}", file=sys.stderr)
+        return 2
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -40,6 +40,9 @@ from mv_maniskill.cli.train import main as train_main
 from mv_maniskill.data import LOCK_FILE, EpisodeDir, FolderLock
 from mv_maniskill.synthetic import record_demos
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+from export_run import main as export_main  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
     "--task", "MVSynthetic-v0", "--encoder", "mv_dropout", "--num-envs", "2", "--embed-dim", "16",
@@ -148,6 +151,59 @@ def test_checkpoints_hold_plain_data_and_every_shipped_one_loads_with_weights_on
     for path in shipped:
         ck = read_checkpoint(path)
         assert ck["learner"]["q"] and ck["config"]["task"]
+
+
+def test_members_of_an_ensemble_store_their_common_weights_once_and_load_them_back(run_dir, tmp_path, capsys):
+    # two members: the run, and a copy whose Q-head's last layer (its own weights) differs
+    full = read_checkpoint(run_dir / "checkpoint.pt")["learner"]["q"]
+    own = [k for k in full if k.startswith("heads.")][-2:]  # the last layer's weight and bias
+    members = [copy_run(run_dir, tmp_path / "a"), copy_run(run_dir, tmp_path / "b")]
+    ck = read_checkpoint(members[1] / "checkpoint.pt")
+    for k in own:
+        ck["learner"]["q"][k] = ck["learner"]["q"][k] + 1.0
+    torch.save(ck, members[1] / "checkpoint.pt")
+    expected = [read_checkpoint(m / "checkpoint.pt") for m in members]
+    sizes = [(m / "checkpoint.pt").stat().st_size for m in members]
+    ens = tmp_path / "ens"
+    ens.mkdir()
+    (ens / "ensemble.json").write_text(json.dumps({"members": ["../a", "../b"]}))
+    assert export_main(["--share", str(ens)]) == 0
+    (shared,) = ens.glob("q_shared_*.pt")
+    held = torch.load(shared, weights_only=True)
+    assert sorted(held) == sorted(k for k in full if k not in own)
+    for m, size, exp in zip(members, sizes, expected):
+        stored = torch.load(m / "checkpoint.pt", weights_only=True)
+        assert sorted(stored["learner"]["q"]) == sorted(own)  # the member keeps only its own
+        assert stored["learner"]["q_shared"]["file"] == "../ens/" + shared.name
+        assert (m / "checkpoint.pt").stat().st_size < size
+        back = read_checkpoint(m / "checkpoint.pt")
+        assert back["learner"]["q"].keys() == exp["learner"]["q"].keys()
+        assert all(torch.equal(back["learner"]["q"][k], v) for k, v in exp["learner"]["q"].items())
+        assert back["env_steps"] == exp["env_steps"] and "q_shared" not in back["learner"]
+    # sharing again finds the same weights: the same file, the members unchanged
+    again = {m: (m / "checkpoint.pt").read_bytes() for m in members}
+    assert export_main(["--share", str(ens)]) == 0
+    assert [p.name for p in ens.glob("q_shared_*.pt")] == [shared.name]
+    assert all((m / "checkpoint.pt").read_bytes() == b for m, b in again.items())
+    # and mv-eval evaluates a member as before
+    assert eval_main(["--run", str(members[0]), "--episodes", "4", "--no-progress"]) == 0
+    # a shared file changed, or gone, is named in one line
+    data = bytearray(shared.read_bytes())
+    data[-100] ^= 0xFF
+    shared.write_bytes(bytes(data))
+    with pytest.raises(UsageError, match="sha256 differs"):
+        read_checkpoint(members[0] / "checkpoint.pt")
+    shared.unlink()
+    with pytest.raises(UsageError, match="which is missing"):
+        read_checkpoint(members[0] / "checkpoint.pt")
+    # members that are copies of each other have nothing of their own to keep
+    capsys.readouterr()
+    copies = [copy_run(run_dir, tmp_path / "c"), copy_run(run_dir, tmp_path / "d")]
+    (ens / "ensemble.json").write_text(json.dumps({"members": ["../c", "../d"]}))
+    before = [snapshot(c) for c in copies]
+    assert export_main(["--share", str(ens)]) == 2
+    one_line_error(capsys, "holds no weights of its own")
+    assert [snapshot(c) for c in copies] == before
 
 
 # -- 2. one writer per folder ----------------------------------------------------------------------

@@ -22,7 +22,10 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
+import io
 import json
+import os
 import types
 import typing
 import warnings
@@ -161,7 +164,84 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         or not all(isinstance(v, torch.Tensor) for v in learner["q"].values())
     ):
         raise UsageError(f"{path} is not an mv-train checkpoint (it lacks the learner's weights)")
+    if SHARED_KEY in learner:
+        shared = _read_shared(path, learner.pop(SHARED_KEY))
+        both = sorted(shared.keys() & learner["q"].keys())
+        if both:
+            raise UsageError(f"{path} holds {both[0]} itself and in its shared weights; it is damaged")
+        learner["q"] = {**shared, **learner["q"]}
     return ckpt
+
+
+# -- weights shared by the members of an ensemble --------------------------------------------------
+SHARED_KEY = "q_shared"
+"""The learner entry of a checkpoint whose Q-network weights lie partly in a shared file: ``{"file":
+name relative to the checkpoint's folder, "sha256": that file's digest}``. The Q-seeds of an ensemble
+share their frozen towers and read-out; :func:`share_weights` stores those once."""
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _read_shared(path: Path, ref: Any) -> dict[str, torch.Tensor]:
+    """The shared weights a checkpoint at ``path`` names in ``ref``; ``UsageError`` when the reference
+    is malformed, the file is missing, its digest differs or it holds anything but tensors."""
+    if not (
+        isinstance(ref, dict) and isinstance(ref.get("file"), str) and isinstance(ref.get("sha256"), str)
+    ):
+        raise UsageError(f"{path}: its {SHARED_KEY} entry is not {{'file': str, 'sha256': str}}")
+    file = (path.parent / ref["file"]).resolve()
+    if not file.is_file():
+        raise UsageError(f"{path} keeps part of its weights in {file}, which is missing")
+    if _sha256(file) != ref["sha256"]:
+        raise UsageError(f"{file} is not the shared weights {path} was written with (its sha256 differs)")
+    try:
+        shared = torch.load(file, map_location="cpu", weights_only=True)
+    except Exception as e:
+        raise UsageError(f"{file} is not a valid shared-weights file ({first_line(e)})") from None
+    if not isinstance(shared, dict) or not all(
+        isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in shared.items()
+    ):
+        raise UsageError(f"{file} is not a shared-weights file: it holds more than named tensors")
+    return shared
+
+
+def share_weights(checkpoints: list[Path], folder: Path) -> tuple[Path, int]:
+    """Store the Q-network weights that every one of ``checkpoints`` holds identically once, in
+    ``folder/q_shared_<digest>.pt``, and rewrite each checkpoint to hold only its own weights and a
+    reference to that file. Each file is written atomically, the shared one first, so a stop at any
+    point leaves every checkpoint loadable. Returns the shared file and its size in bytes."""
+    if len(checkpoints) < 2:
+        raise UsageError(f"sharing weights needs two checkpoints or more, not {len(checkpoints)}")
+    ckpts = [read_checkpoint(p) for p in checkpoints]  # full weights, earlier sharing undone
+    first = ckpts[0]["learner"]["q"]
+    same = {
+        k: v
+        for k, v in first.items()
+        if all(k in c["learner"]["q"] and torch.equal(v, c["learner"]["q"][k]) for c in ckpts[1:])
+    }
+    if not same:
+        raise UsageError(f"{', '.join(map(str, checkpoints))} share no weights")
+    for path, ck in zip(checkpoints, ckpts):
+        if ck["learner"]["q"].keys() <= same.keys():
+            raise UsageError(f"{path} holds no weights of its own: it is a copy of another member")
+    buf = io.BytesIO()
+    torch.save({k: v.contiguous().clone() for k, v in same.items()}, buf)
+    digest = hashlib.sha256(buf.getvalue()).hexdigest()
+    shared = Path(folder) / f"q_shared_{digest[:12]}.pt"
+    atomic_write_bytes(shared, lambda f: f.write(buf.getvalue()))
+    for path, ck in zip(checkpoints, ckpts):
+        learner = ck["learner"]
+        learner["q"] = {k: v for k, v in learner["q"].items() if k not in same}
+        rel = os.path.relpath(shared.resolve(), Path(path).resolve().parent)
+        learner[SHARED_KEY] = {"file": rel, "sha256": digest}
+        atomic_write_bytes(path, lambda f, ck=ck: torch.save(plain_state(ck), f))
+    return shared, len(buf.getvalue())
 
 
 CONFIG_FIELDS = {
