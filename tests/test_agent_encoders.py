@@ -325,3 +325,43 @@ def test_a_fine_state_run_loads_with_its_state_size_read_from_its_weights(tmp_pa
     assert width == 28 + 2 * 12
     assert ENCODERS["state_mlp_fine"].state_dim_of(width) == 28
     assert ENCODERS["state_mlp"].state_dim_of(28) == 28
+
+
+def test_relative_state_features_are_the_offsets_between_things_and_ignore_a_shift_in_x_y():
+    from mv_maniskill.agents.encoders import ENCODERS, FINE_SCALES, StateMLPRelEncoder
+    from mv_maniskill.envs import make_env
+
+    env = make_env("MVInsertion-v1", obs_mode="state")
+    try:
+        obs, _ = env.reset(seed=3)
+        parts = {k: v.numpy()[0] for k, v in env.unwrapped.privileged_state().items()}
+    finally:
+        env.close()
+    enc = StateMLPRelEncoder(1, 64, 16, state_dim=28)
+    assert enc.num_objects == 4  # 3 blocks and the fixture
+    objects = np.concatenate([parts["blocks_pos"], parts["fixture_pos"]]).reshape(4, 3)
+    pairs = [objects[j] - objects[i] for i in range(4) for j in range(i + 1, 4)]
+    rel = np.concatenate([(objects - parts["tcp_pos"]).ravel(), *pairs])  # 12 + 6 pairs x 3 = 30
+    f = enc.features(torch.as_tensor(obs)[None])[0].numpy()
+    assert f.shape == (2 + 30 * 3,) and StateMLPRelEncoder.input_width(28) == 92
+    assert f[0] == obs[0] and f[1] == pytest.approx(parts["tcp_pos"][2] * 10.0)  # gripper, tool height
+    np.testing.assert_allclose(f[2:32], rel * 10.0, atol=1e-5)
+    # the last block's offset from the fixture (pair 2-3) is the last pair: how far it is from the slot
+    np.testing.assert_allclose(f[29:32], (objects[3] - objects[2]) * 10.0, atol=1e-5)
+    np.testing.assert_allclose(f[32:62], np.tanh(rel / FINE_SCALES[0]), atol=1e-5)
+    np.testing.assert_allclose(f[62:], np.tanh(rel / FINE_SCALES[1]), atol=1e-5)
+    # the same scene 7 cm to the left and 3 cm forward reads the same (absolute x-y are columns 1, 2
+    # and each object's first two coordinates); a 1 mm shift of the fixture alone does not
+    shifted = torch.as_tensor(obs).clone()
+    for c in [1, *range(4, 16, 3)]:
+        shifted[c] += 0.07
+    for c in [2, *range(5, 16, 3)]:
+        shifted[c] += 0.03
+    np.testing.assert_allclose(enc.features(shifted[None])[0].numpy(), f, atol=1e-5)
+    moved = torch.as_tensor(obs).clone()
+    moved[13] += 0.001
+    g = enc.features(moved[None])[0].numpy()
+    assert g[29] == pytest.approx(f[29] + 0.01, abs=1e-5)
+    assert ENCODERS["state_mlp_rel"].state_dim_of(92) == 28
+    with pytest.raises(ValueError, match="R = 3 per object"):
+        StateMLPRelEncoder(1, 64, 16, state_dim=26)

@@ -355,6 +355,65 @@ class StateMLPFineEncoder(StateMLPEncoder):
         return torch.cat([state * self.STATE_SCALE, fine], 1)
 
 
+class StateMLPRelEncoder(StateMLPEncoder):
+    """``state_mlp_rel``: ``state_mlp`` on what a task's success depends on, the positions of things
+    relative to each other, with no absolute x-y: the gripper bit, the tool's height, each object's
+    offset from the tool and every pair of objects' offset (Insertion: the held block over the
+    fixture's middle slot), each also as ``tanh(offset / s)`` for ``s`` in :data:`FINE_SCALES`. For
+    diagnosis only, as ``state_mlp``: a network that reads absolute positions can tell the
+    demonstrations apart by where their objects lie and learn each one's value without the rule that
+    decides success (``scripts/value_at_seat.py`` measures that on held-out demonstrations); here
+    two scenes that differ by a shift in x-y read the same.
+
+    The layout it relies on is ``state_mlp_fine``'s: gripper, tool (3), ``R = 3K`` object coordinates,
+    their ``R`` offsets from the tool."""
+
+    def __init__(
+        self,
+        num_views: int,
+        resolution: int,
+        embed_dim: int = EMBED_DIM,
+        channels: int = CHANNELS,
+        state_dim: int | None = None,
+    ):
+        if state_dim is None or state_dim < 7 or (state_dim - 4) % 6:
+            raise ValueError(
+                f"state_mlp_rel needs a state of 1 + 3 + 2R numbers, R = 3 per object (gripper, tool, "
+                f"objects, their offsets from the tool), got state_dim={state_dim!r}"
+            )
+        k = (state_dim - 4) // 6
+        self.num_objects = k
+        super().__init__(num_views, resolution, embed_dim, channels, state_dim)
+        pairs = torch.triu_indices(k, k, offset=1)
+        self.register_buffer("pair_i", pairs[0].clone())
+        self.register_buffer("pair_j", pairs[1].clone())
+        self.register_buffer("inv_scales", 1.0 / torch.tensor(FINE_SCALES))
+
+    @staticmethod
+    def input_width(state_dim: int) -> int:
+        k = (state_dim - 4) // 6
+        offsets = 3 * k + 3 * (k * (k - 1) // 2)
+        return 2 + offsets * (1 + len(FINE_SCALES))
+
+    @classmethod
+    def state_dim_of(cls, input_width: int) -> int:
+        for k in range(1, 64):
+            if cls.input_width(4 + 6 * k) == input_width:
+                return 4 + 6 * k
+        raise ValueError(f"no state_mlp_rel state gives {input_width} features")
+
+    def features(self, state: Tensor) -> Tensor:
+        """(B, 2 + O (1 + S)): gripper, tool height (decimetres), the O offsets (decimetres) and their
+        fine versions."""
+        k = self.num_objects
+        objects = state[:, 4 : 4 + 3 * k].reshape(-1, k, 3)
+        from_tool = state[:, 4 + 3 * k :]
+        between = (objects[:, self.pair_j] - objects[:, self.pair_i]).flatten(1)
+        rel = torch.cat([from_tool, between], 1)
+        fine = torch.tanh(rel[:, None, :] * self.inv_scales[:, None]).flatten(1)
+        return torch.cat([state[:, :1], state[:, 3:4] * self.STATE_SCALE, rel * self.STATE_SCALE, fine], 1)
+
+
 class StateHead(nn.Module):
     """A linear read-out of the state from an encoder's embedding (mean over its heads' embeddings)."""
 
@@ -581,6 +640,7 @@ ENCODERS: dict[str, type[Encoder]] = {
     "mv_qagg": QAggregateEncoder,
     "state_mlp": StateMLPEncoder,
     "state_mlp_fine": StateMLPFineEncoder,
+    "state_mlp_rel": StateMLPRelEncoder,
 }
 SINGLE_VIEW_ENCODERS = frozenset(k for k, v in ENCODERS.items() if v.max_views == 1)
 PRIVILEGED_ENCODERS = frozenset(k for k, v in ENCODERS.items() if getattr(v, "privileged", False))
