@@ -57,7 +57,7 @@ TRAIN_EVAL_SEED = 1_000_000
 """First reset seed of the greedy evaluations during training (plus the run's seed); demonstrations
 start at 0, so none of them is an evaluation scene."""
 EVAL_SEED = 2_000_000
-"""First reset seed of ``mv-eval`` (and ``scripts/greedy_diagnosis.py``) by default: scenes no training
+"""First reset seed of ``mv-eval`` (and ``scripts/lab/greedy_diagnosis.py``) by default: scenes no training
 run evaluates on. The reported figures (docs/results.md) use 3,000,000+ (where settings were chosen) and
 4,000,000+ (used once per report)."""
 DEFAULT_MAX_STEP = 0.1

@@ -1,4 +1,4 @@
-"""``scripts/greedy_diagnosis.py``'s milestone tracker on the real simulator: the oracle's solved Insertion
+"""``scripts/lab/greedy_diagnosis.py``'s milestone tracker on the real simulator: the oracle's solved Insertion
 episode reaches every milestone in order, a do-nothing policy reaches none."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
+sys.path.insert(0, str(ROOT / "scripts" / "lab"))
 
 from greedy_diagnosis import ScriptedActor, first_missed, report, run_episode  # noqa: E402
 

@@ -40,7 +40,7 @@ class ExplorationConfig:
     """Probability of replacing the CEM action by a random action. Random actions are the costly part
     of exploration on pick-and-place (a random "open" drops a carried block): the scripted oracle
     succeeds in 39 of 40 Stacking I episodes with the default noise alone, 24 with epsilon 0.03 on top,
-    10 with epsilon 0.1 and no noise (``scripts/exploration_cost.py``)."""
+    10 with epsilon 0.1 and no noise (``scripts/lab/exploration_cost.py``)."""
     noise_std: float = 0.2
     """Gaussian noise on each displacement component, with standard deviation ``noise_std`` times the
     component's magnitude, floored at ``noise_floor`` (noise in proportion to the move, as the

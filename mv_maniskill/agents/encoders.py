@@ -362,7 +362,7 @@ class StateMLPRelEncoder(StateMLPEncoder):
     fixture's middle slot), each also as ``tanh(offset / s)`` for ``s`` in :data:`FINE_SCALES`. For
     diagnosis only, as ``state_mlp``: a network that reads absolute positions can tell the
     demonstrations apart by where their objects lie and learn each one's value without the rule that
-    decides success (``scripts/value_at_seat.py`` measures that on held-out demonstrations); here
+    decides success (``scripts/lab/value_at_seat.py`` measures that on held-out demonstrations); here
     two scenes that differ by a shift in x-y read the same.
 
     The layout it relies on is ``state_mlp_fine``'s: gripper, tool (3), ``R = 3K`` object coordinates,
@@ -458,7 +458,7 @@ class ViewMLPStateHead(StateHead):
     the spatial-softmax towers, an MLP on the concatenated view embeddings had a held-out median
     error of 9.4 mm for the tool and 8.0 mm for the target block from the tool, a linear read-out of
     the views' mean fitted the same way 10.2 and 9.2 mm (200 held-out demonstrations,
-    ``scripts/estimate_errors.py``). Takes ``(views (B, V, E), mask (B, V))``.
+    ``scripts/lab/estimate_errors.py``). Takes ``(views (B, V, E), mask (B, V))``.
     """
 
     per_view = True

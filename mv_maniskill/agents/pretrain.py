@@ -2,7 +2,7 @@
 
 The paper's towers learn from the TD loss alone. On this machine that signal is too weak for the
 budget: image runs stayed at 0 % through 40,000 offline updates, and even supervised, the towers
-localise the blocks only slowly (``scripts/state_probe.py``). Here the encoder is first trained to
+localise the blocks only slowly (``scripts/lab/state_probe.py``). Here the encoder is first trained to
 regress the privileged state (tool and object positions) of the demonstration frames from their
 images, through a linear layer on its embedding, as simulation-trained vision models often learn
 from simulator labels. The labels come from a state-mode episode folder recorded with the same seeds

@@ -55,7 +55,7 @@ class EvalConfig:
     """Folder for eval_subsets.csv / .png (default: the run folder)."""
     cem_samples: int | None = None
     """CEM samples per iteration when acting (default: the run's act_cem_samples, else its cem's); more samples maximise
-    the Q-function more closely at a cost in time per step (``scripts/cem_regret.py`` measures both)."""
+    the Q-function more closely at a cost in time per step (``scripts/lab/cem_regret.py`` measures both)."""
     cem_iterations: int | None = None
     """CEM iterations when acting (default: the run's own setting)."""
     cem_min_std: float | None = None

@@ -1,9 +1,9 @@
 """Where do a policy's episodes fail? Each task's milestones, per episode, for a run's greedy agent or a
 scripted policy (the oracle, the demonstrator) on the same seeds.
 
-    python scripts/greedy_diagnosis.py --run results/insertion__state_mlp__offline_cql1 --episodes 40 --seed 5000000
-    python scripts/greedy_diagnosis.py --run results/insertion__state_mlp__offline_cql1 --policy oracle demo --episodes 40 --seed 5000000
-    python scripts/greedy_diagnosis.py --task MVInsertion-v1 --policy oracle --episodes 5
+    python scripts/lab/greedy_diagnosis.py --run results/insertion__state_mlp__offline_cql1 --episodes 40 --seed 5000000
+    python scripts/lab/greedy_diagnosis.py --run results/insertion__state_mlp__offline_cql1 --policy oracle demo --episodes 40 --seed 5000000
+    python scripts/lab/greedy_diagnosis.py --task MVInsertion-v1 --policy oracle --episodes 5
 
 Rolls episodes in one CPU env per policy (episode ``i`` resets with seed ``--seed + i``, a fresh env for
 each policy so that every policy sees the same scenes in the same order) and reads the simulator
@@ -454,7 +454,7 @@ def main() -> None:
         "--bc",
         type=Path,
         default=None,
-        help="a behaviour clone (scripts/bc_probe.py's .bc.pt) for --policy bc",
+        help="a behaviour clone (scripts/lab/bc_probe.py's .bc.pt) for --policy bc",
     )
     p.add_argument("--trace", type=int, default=0, help="episodes per policy to print step by step")
     p.add_argument(

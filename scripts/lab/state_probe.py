@@ -7,7 +7,7 @@ images alone (:class:`mv_maniskill.agents.pretrain.StatePretrainer`, what ``mv-t
 seeds, and prints the held-out error per quantity in millimetres. No RL: this separates "the towers
 cannot localise the blocks at 64x64" from "the TD loss does not teach them to".
 
-    python scripts/state_probe.py --rgb-dir runs/demos_stack_large_1k --state-dir runs/demos_state_1k
+    python scripts/lab/state_probe.py --rgb-dir runs/demos_stack_large_1k --state-dir runs/demos_state_1k
 
 Prints, every ``--eval-every`` steps, the RMSE and the median error (mm) of each 3-D position in the state (the last 15
 numbers: for Stacking I the tool, right block, left block and both blocks relative to the tool) on

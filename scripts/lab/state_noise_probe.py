@@ -5,9 +5,9 @@ is added to every 3-D position of its state observation (tool and blocks; the of
 are recomputed from the noisy positions, so the state stays consistent), either drawn afresh every
 step (``--mode step``: frame-to-frame jitter) or once per episode (``--mode episode``: a fixed bias,
 as a camera-specific error would be). Prints the greedy success per ``sigma`` with its Wilson 95 %
-interval. The error an image encoder reaches (``scripts/state_probe.py``) can be read against it.
+interval. The error an image encoder reaches (``scripts/lab/state_probe.py``) can be read against it.
 
-    python scripts/state_noise_probe.py --run results/stack_large__state_mlp__offline_cql1 --sigmas 0 0.01 0.02
+    python scripts/lab/state_noise_probe.py --run results/stack_large__state_mlp__offline_cql1 --sigmas 0 0.01 0.02
 """
 
 from __future__ import annotations

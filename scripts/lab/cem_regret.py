@@ -6,7 +6,7 @@ the share of states where CEM's action scores below the demonstration's, and the
 ``Q(s, a_demo) - Q(s, CEM(s))`` over those states, for several CEM settings, with each setting's
 cost (ms per call on a batch of 64 states). Numbers only, no asserts.
 
-Usage: .venv/bin/python scripts/cem_regret.py --run RUN --demos HELD_OUT_DEMOS [--states 512]
+Usage: .venv/bin/python scripts/lab/cem_regret.py --run RUN --demos HELD_OUT_DEMOS [--states 512]
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ tool against the fixture's centre, max of |dx|, |dy|, mm). ``AUC`` is the probab
 failures, and those with the block within 30 mm of the slot then): 0.5 is no discrimination.
 Numbers only.
 
-Usage: .venv/bin/python scripts/value_at_seat.py --run RUN --demos HELD_OUT_STATE_DEMOS [--back 12]
+Usage: .venv/bin/python scripts/lab/value_at_seat.py --run RUN --demos HELD_OUT_STATE_DEMOS [--back 12]
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """What exploration costs: the scripted oracle's success with the collector's exploration on top.
 
-    python scripts/exploration_cost.py --episodes 40
+    python scripts/lab/exploration_cost.py --episodes 40
 
 Online episodes teach the Q-network only if some of them succeed. This rolls the oracle (100 % on
 its own) through ``mv_maniskill.agents.collect.explore`` for several exploration settings and prints

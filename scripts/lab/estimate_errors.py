@@ -15,7 +15,7 @@ relative to the tool:
    linear on the views' mean (what the run has), and a 2-layer MLP on the concatenated views (what
    ``--readout-head view_mlp`` trains jointly), on training frames only, measured on held-out ones.
 
-    python scripts/estimate_errors.py --run results/stack_large__mv_towers__readout_2k_ss \\
+    python scripts/lab/estimate_errors.py --run results/stack_large__mv_towers__readout_2k_ss \\
         --rgb-dir runs/demos_sl_64_2k --state-dir runs/demos_sl_state_2k
 """
 

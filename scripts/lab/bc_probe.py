@@ -1,7 +1,7 @@
 """Filtered behaviour cloning from privileged state, and a trained QT-Opt state agent acting with the clone
 as CEM's proposer (IBRL's acting rule), on the same seeds.
 
-    python scripts/bc_probe.py --demo-dir runs/demos_state_ins_1k --task MVInsertion-v1 \
+    python scripts/lab/bc_probe.py --demo-dir runs/demos_state_ins_1k --task MVInsertion-v1 \
         --episodes 100 --seed 3100000 [--run results/insertion__state_mlp__offline_cql1] --out F.csv
 
 Rows: ``policy`` (bc, qtopt, qtopt+bc), episodes, success with its Wilson interval, mean length, wall
