@@ -1,0 +1,296 @@
+"""mv-recipe, the staged image recipe: every run's mv-train arguments are those of the bash driver it
+replaced (literal lists of that script's ARGS_OF output), bad settings are one line, stages.csv is
+written whole, and the job runs every stage on the real simulator, resumes after a kill, and skips
+what it finished."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import tyro
+
+from mv_maniskill.cli import recipe
+from mv_maniskill.cli.recipe import RecipeConfig, Stages
+from mv_maniskill.data import FolderLock, read_csv
+
+ROOT = Path(__file__).resolve().parents[1]
+
+ENV_FLAGS = {
+    "TASK": "--task",
+    "DEMOS": "--demos",
+    "ENCODER": "--encoder",
+    "PRETRAIN": "--pretrain-updates",
+    "QSEEDS": "--q-seeds",
+    "OFFLINE": "--offline-updates",
+    "SEED_BASE": "--seed-base",
+    "TRAIN_EVAL": "--train-eval-episodes",
+    "EVAL_EPISODES": "--eval-episodes",
+    "EVAL_SEED": "--eval-seed",
+    "SUBSETS": "--subsets",
+    "PRETRAINED_FROM": "--pretrained-from",
+    "DEMOS_FROM": "--demos-from",
+    "OUT": "--out",
+}
+"""scripts/recipe.sh's environment knobs and the mv-recipe flags they stand for."""
+
+
+def flags(env: dict[str, str]) -> list[str]:
+    return [a for k, v in env.items() for a in (ENV_FLAGS[k], v)]
+
+
+def config(argv: list[str]) -> RecipeConfig:
+    cfg = tyro.cli(RecipeConfig, args=argv)
+    recipe.validate(cfg)
+    return cfg
+
+
+# ``ARGS_OF=0`` and ``ARGS_OF=1 bash scripts/recipe.sh`` of the bash driver mv-recipe replaced, with
+# these settings: runs q0 and q1's mv-train arguments, one a line there, space-joined here
+D = "runs/recipe_MVStackLarge-v1_300"
+ORIGINAL = [
+    (
+        {},
+        f"--recipe stack-large-image --task MVStackLarge-v1 --encoder mv_dropout --demo-dir {D}/demos_rgb --pretrain-state-dir {D}/demos_state --pretrain-updates 16000 --offline-updates 5000 --eval-episodes 20 --no-progress --seed 0 --output-dir {D} --run-name q0",
+        f"--recipe stack-large-image --task MVStackLarge-v1 --encoder mv_dropout --demo-dir {D}/demos_rgb --pretrained-from {D}/q0 --offline-updates 5000 --eval-episodes 20 --no-progress --seed 1 --output-dir {D} --run-name q1",
+    ),
+    (
+        {"ENCODER": "mv_towers", "DEMOS_FROM": "runs/recipe_sl_300", "OUT": "runs/recipe_sl_300_mv_towers"},
+        "--recipe stack-large-image --task MVStackLarge-v1 --encoder mv_towers --dropout-all-views None --demo-dir runs/recipe_sl_300/demos_rgb --pretrain-state-dir runs/recipe_sl_300/demos_state --pretrain-updates 16000 --offline-updates 5000 --eval-episodes 20 --no-progress --seed 0 --output-dir runs/recipe_sl_300_mv_towers --run-name q0",
+        "--recipe stack-large-image --task MVStackLarge-v1 --encoder mv_towers --dropout-all-views None --demo-dir runs/recipe_sl_300/demos_rgb --pretrained-from runs/recipe_sl_300_mv_towers/q0 --offline-updates 5000 --eval-episodes 20 --no-progress --seed 1 --output-dir runs/recipe_sl_300_mv_towers --run-name q1",
+    ),
+    (
+        {"ENCODER": "mv_qagg", "SEED_BASE": "5"},
+        f"--recipe stack-large-image --task MVStackLarge-v1 --encoder mv_qagg --dropout-all-views None --readout-head per_view --demo-dir {D}/demos_rgb --pretrain-state-dir {D}/demos_state --pretrain-updates 16000 --offline-updates 5000 --eval-episodes 20 --no-progress --seed 5 --output-dir {D} --run-name q0",
+        f"--recipe stack-large-image --task MVStackLarge-v1 --encoder mv_qagg --dropout-all-views None --readout-head per_view --demo-dir {D}/demos_rgb --pretrained-from {D}/q0 --offline-updates 5000 --eval-episodes 20 --no-progress --seed 6 --output-dir {D} --run-name q1",
+    ),
+    (
+        {"ENCODER": "sv_shoulder", "TRAIN_EVAL": "4"},
+        f"--recipe stack-large-image --task MVStackLarge-v1 --encoder sv_shoulder --dropout-all-views None --demo-dir {D}/demos_rgb --pretrain-state-dir {D}/demos_state --pretrain-updates 32000 --offline-updates 10000 --eval-episodes 4 --no-progress --seed 0 --output-dir {D} --run-name q0",
+        f"--recipe stack-large-image --task MVStackLarge-v1 --encoder sv_shoulder --dropout-all-views None --demo-dir {D}/demos_rgb --pretrained-from {D}/q0 --offline-updates 10000 --eval-episodes 4 --no-progress --seed 1 --output-dir {D} --run-name q1",
+    ),
+    (
+        {"ENCODER": "sv_rgbd", "DEMOS_FROM": "runs/recipe_sl_300_sv_shoulder", "OUT": "runs/x"},
+        "--recipe stack-large-image --task MVStackLarge-v1 --encoder sv_rgbd --dropout-all-views None --demo-dir runs/x/demos_rgbd --pretrain-state-dir runs/recipe_sl_300_sv_shoulder/demos_state --pretrain-updates 32000 --offline-updates 10000 --eval-episodes 20 --no-progress --seed 0 --output-dir runs/x --run-name q0",
+        "--recipe stack-large-image --task MVStackLarge-v1 --encoder sv_rgbd --dropout-all-views None --demo-dir runs/x/demos_rgbd --pretrained-from runs/x/q0 --offline-updates 10000 --eval-episodes 20 --no-progress --seed 1 --output-dir runs/x --run-name q1",
+    ),
+    (
+        {"ENCODER": "sv_rgbd"},
+        f"--recipe stack-large-image --task MVStackLarge-v1 --encoder sv_rgbd --dropout-all-views None --demo-dir {D}/demos_rgbd --pretrain-state-dir {D}/demos_state --pretrain-updates 32000 --offline-updates 10000 --eval-episodes 20 --no-progress --seed 0 --output-dir {D} --run-name q0",
+        f"--recipe stack-large-image --task MVStackLarge-v1 --encoder sv_rgbd --dropout-all-views None --demo-dir {D}/demos_rgbd --pretrained-from {D}/q0 --offline-updates 10000 --eval-episodes 20 --no-progress --seed 1 --output-dir {D} --run-name q1",
+    ),
+    (
+        {"TASK": "MVInsertion-v1", "DEMOS": "2000"},
+        "--recipe stack-large-image --task MVInsertion-v1 --encoder mv_dropout --demo-dir runs/recipe_MVInsertion-v1_2000/demos_rgb --pretrain-state-dir runs/recipe_MVInsertion-v1_2000/demos_state --pretrain-updates 16000 --offline-updates 5000 --eval-episodes 20 --no-progress --seed 0 --output-dir runs/recipe_MVInsertion-v1_2000 --run-name q0",
+        "--recipe stack-large-image --task MVInsertion-v1 --encoder mv_dropout --demo-dir runs/recipe_MVInsertion-v1_2000/demos_rgb --pretrained-from runs/recipe_MVInsertion-v1_2000/q0 --offline-updates 5000 --eval-episodes 20 --no-progress --seed 1 --output-dir runs/recipe_MVInsertion-v1_2000 --run-name q1",
+    ),
+    (
+        {"OFFLINE": "2500", "PRETRAINED_FROM": "runs/recipe_sl_300/q0", "OUT": "runs/recipe_sl_300_u2500"},
+        "--recipe stack-large-image --task MVStackLarge-v1 --encoder mv_dropout --demo-dir runs/recipe_sl_300_u2500/demos_rgb --pretrained-from runs/recipe_sl_300/q0 --offline-updates 2500 --eval-episodes 20 --no-progress --seed 0 --output-dir runs/recipe_sl_300_u2500 --run-name q0",
+        "--recipe stack-large-image --task MVStackLarge-v1 --encoder mv_dropout --demo-dir runs/recipe_sl_300_u2500/demos_rgb --pretrained-from runs/recipe_sl_300/q0 --offline-updates 2500 --eval-episodes 20 --no-progress --seed 1 --output-dir runs/recipe_sl_300_u2500 --run-name q1",
+    ),
+    (
+        {"ENCODER": "sv_shoulder", "PRETRAIN": "8000"},
+        f"--recipe stack-large-image --task MVStackLarge-v1 --encoder sv_shoulder --dropout-all-views None --demo-dir {D}/demos_rgb --pretrain-state-dir {D}/demos_state --pretrain-updates 8000 --offline-updates 10000 --eval-episodes 20 --no-progress --seed 0 --output-dir {D} --run-name q0",
+        f"--recipe stack-large-image --task MVStackLarge-v1 --encoder sv_shoulder --dropout-all-views None --demo-dir {D}/demos_rgb --pretrained-from {D}/q0 --offline-updates 10000 --eval-episodes 20 --no-progress --seed 1 --output-dir {D} --run-name q1",
+    ),
+    (  # the knobs of the evaluation and the seed count change no run's arguments
+        {"QSEEDS": "3", "SUBSETS": "all", "EVAL_EPISODES": "50", "EVAL_SEED": "7"},
+        f"--recipe stack-large-image --task MVStackLarge-v1 --encoder mv_dropout --demo-dir {D}/demos_rgb --pretrain-state-dir {D}/demos_state --pretrain-updates 16000 --offline-updates 5000 --eval-episodes 20 --no-progress --seed 0 --output-dir {D} --run-name q0",
+        f"--recipe stack-large-image --task MVStackLarge-v1 --encoder mv_dropout --demo-dir {D}/demos_rgb --pretrained-from {D}/q0 --offline-updates 5000 --eval-episodes 20 --no-progress --seed 1 --output-dir {D} --run-name q1",
+    ),
+]  # fmt: skip
+CASE_IDS = ["_".join(f"{k}={v}" for k, v in env.items()) or "default" for env, _, _ in ORIGINAL]
+
+
+@pytest.mark.parametrize("env,q0,q1", ORIGINAL, ids=CASE_IDS)
+def test_every_run_gets_the_arguments_the_bash_driver_gave(env, q0, q1):
+    cfg = config(flags(env))
+    assert recipe.qlearn_args(cfg, 0) == q0.split()
+    assert recipe.qlearn_args(cfg, 1) == q1.split()
+    # the later seeds differ from q1 in their seed and name only
+    q3 = q1.replace(f"--seed {cfg.seed_base + 1} ", f"--seed {cfg.seed_base + 3} ").replace("q1", "q3")
+    assert recipe.qlearn_args(cfg, 3) == q3.split()
+
+
+def test_print_args_prints_one_argument_a_line_and_makes_nothing(tmp_path, capsys):
+    out = tmp_path / "job"
+    assert recipe.main(["--print-args", "2", "--encoder", "mv_siamese", "--out", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[:6] == [
+        "--recipe",
+        "stack-large-image",
+        "--task",
+        "MVStackLarge-v1",
+        "--encoder",
+        "mv_siamese",
+    ]
+    assert lines[-6:] == ["--seed", "2", "--output-dir", str(out), "--run-name", "q2"]
+    assert not out.exists()
+
+
+def test_collect_and_evaluate_commands_are_the_bash_drivers():
+    out = "runs/j"
+    c = config(["--out", out])
+    assert [" ".join(a) for a in recipe.collect_args(c)] == [
+        "--task MVStackLarge-v1 --out runs/j/demos_rgb --episodes 300 --no-depth --no-progress",
+        "--task MVStackLarge-v1 --out runs/j/demos_state --episodes 300 --state --no-progress",
+    ]
+    assert " ".join(recipe.evaluate_args(c)) == (
+        "--run runs/j/q0 --ensemble runs/j/q1 runs/j/q2 runs/j/q3 runs/j/q4 --episodes 100 --seed 11000000 "
+        "--subsets shoulder+left+right --out runs/j/eval_ensemble --no-progress"
+    )
+    assert c.evaluate_stage == "evaluate_11000000_shoulder+left+right"
+    assert recipe.collect_args(config(["--out", out, "--demos-from", "runs/d"])) == []  # reused as they are
+    rgbd = config(["--out", out, "--encoder", "sv_rgbd", "--demos", "7", "--demos-from", "runs/d"])
+    # sv_rgbd records its own images with depth, the same seeds; the state labels are runs/d's
+    assert [" ".join(a) for a in recipe.collect_args(rgbd)] == [
+        "--task MVStackLarge-v1 --out runs/j/demos_rgbd --episodes 7 --cameras shoulder --no-progress"
+    ]
+    rgbd = config(["--out", out, "--encoder", "sv_rgbd", "--demos", "7"])
+    assert [" ".join(a) for a in recipe.collect_args(rgbd)][1] == (
+        "--task MVStackLarge-v1 --out runs/j/demos_state --episodes 7 --state --no-progress"
+    )
+    assert recipe.evaluate_args(rgbd)[-5:-2] == ["--subsets", "shoulder", "--out"]
+    every = config(["--out", out, "--q-seeds", "1", "--subsets", "all", "--eval-seed", "9"])
+    assert recipe.evaluate_args(every) == [
+        "--run", "runs/j/q0", "--episodes", "100", "--seed", "9", "--out", "runs/j/eval_ensemble", "--no-progress",
+    ]  # fmt: skip
+    assert every.evaluate_stage == "evaluate_9_all"
+
+
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["--task", "MVNope-v1"], "unknown task 'MVNope-v1'; valid tasks are MVStackLarge-v1, "),
+        (["--encoder", "state_mlp"], "unknown image encoder 'state_mlp'; valid encoders are sv_shoulder, "),
+        (["--demos", "0"], "--demos must be >= 1, got 0"),
+        (["--q-seeds", "0"], "--q-seeds must be >= 1, got 0"),
+        (["--pretrain-updates", "-1"], "--pretrain-updates must be >= 1, got -1"),
+        (["--eval-episodes", "0"], "--eval-episodes must be >= 1, got 0"),
+        (
+            ["--print-args", "3", "--q-seeds", "3"],
+            "--print-args must name a run from 0 to 2 (--q-seeds), got 3",
+        ),
+        (["--encoder", "sv_shoulder", "--subsets", "left"], "camera 'left' in subset 'left' was not seen"),
+        (["--subsets", "all", "shoulder"], "--subsets all stands alone"),
+        (
+            ["--demos-from", "{tmp}/none"],
+            "--demos-from {tmp}/none: no such folder; give an earlier mv-recipe",
+        ),
+        (["--demos-from", "{tmp}"], "--demos-from {tmp} lacks demos_state, demos_rgb, stages.csv; give"),
+        (["--pretrained-from", "{tmp}"], "--pretrained-from {tmp} holds no checkpoint.pt; give a run folder"),
+    ],
+)
+def test_bad_settings_are_one_line_naming_what_is_valid(argv, message, tmp_path, capsys):
+    out = tmp_path / "job"
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    assert recipe.main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("mv-recipe: error: ")
+    assert message.replace("{tmp}", str(tmp_path)) in err
+    assert not out.exists()
+
+
+def test_stages_csv_reads_the_old_layout_and_is_always_whole(tmp_path):
+    (tmp_path / "stages.csv").write_text("stage,seconds\ncollect,169\npretrain_q0,2204\n")
+    stages = Stages(tmp_path)  # the bash driver's file: finished stages only
+    assert stages.done("collect") and stages.done("pretrain_q0") and not stages.done("more_seeds")
+    stages.set("more_seeds", 776, "failed")
+    assert not stages.done("more_seeds")
+    stages.total()
+    assert "training" not in stages.rows  # not before every training stage is done
+    stages.set("more_seeds", 700, "done")
+    stages.total()
+    rows = read_csv(tmp_path / "stages.csv", ("stage", "seconds", "status"), "stages.csv")
+    assert [(r["stage"], r["seconds"], r["status"]) for r in rows] == [
+        ("collect", "169", "done"),
+        ("pretrain_q0", "2204", "done"),
+        ("more_seeds", "700", "done"),
+        ("training", "3073", "total"),
+    ]
+    assert Stages(tmp_path).rows == stages.rows
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["stages.csv"]  # no temporary file left
+
+
+@pytest.mark.heavy  # an mv-train start
+def test_a_failed_stage_is_recorded_and_named_with_its_log(tmp_path, capsys):
+    demos = tmp_path / "demos"
+    for name in ("demos_rgb", "demos_state"):
+        (demos / name).mkdir(parents=True)  # no episodes: q0's mv-train refuses them
+    (demos / "stages.csv").write_text("stage,seconds,status\ncollect,12,done\n")
+    out = tmp_path / "job"
+    assert recipe.main(["--demos-from", str(demos), "--out", str(out), "--q-seeds", "2"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert f"stage pretrain_q0 failed: mv-train q0 exited with code 2 (its log: {out}/q0.log)" in err
+    assert "mv-train: error: " in (out / "q0.log").read_text()
+    rows = read_csv(out / "stages.csv", ("stage", "seconds", "status"), "stages.csv")
+    assert [(r["stage"], r["status"]) for r in rows] == [("collect", "reused"), ("pretrain_q0", "failed")]
+    assert rows[0]["seconds"] == "12"
+
+
+# the smallest job: 12 demonstrations hold the 256 transitions the recipe's Q-learning starts from
+TINY = ["--demos", "12", "--pretrain-updates", "2", "--offline-updates", "2", "--q-seeds", "3"]
+TINY += ["--train-eval-episodes", "1", "--eval-episodes", "1", "--subsets", "shoulder"]
+
+
+def driver(out: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "mv_maniskill.cli.recipe", *TINY, "--out", str(out), *extra],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def stage_rows(out: Path) -> dict[str, tuple[str, str]]:
+    if not (out / "stages.csv").exists():
+        return {}
+    rows = read_csv(out / "stages.csv", ("stage", "seconds", "status"), "stages.csv")
+    return {r["stage"]: (r["seconds"], r["status"]) for r in rows}
+
+
+@pytest.mark.slow  # every stage on the simulator, twice started: minutes on two cores
+def test_the_recipe_runs_every_stage_resumes_after_a_kill_and_skips_what_it_finished(tmp_path):
+    out = tmp_path / "job"
+    job = driver(out)
+    deadline = time.monotonic() + 900
+    while "pretrain_q0" not in stage_rows(out):  # killed in more_seeds, its two runs under way
+        assert job.poll() is None and time.monotonic() < deadline, job.communicate()[0]
+        time.sleep(1)
+    time.sleep(20)
+    job.send_signal(signal.SIGTERM)
+    log = job.communicate(timeout=120)[0]
+    assert job.returncode == 130, log
+    assert "mv-recipe: interrupted; the same command resumes it" in log
+    for k in (1, 2):  # the runs were stopped with it: nothing holds their folders
+        FolderLock(out / f"q{k}").release()
+    first = stage_rows(out)
+    assert first["collect"][1] == first["pretrain_q0"][1] == "done" and "more_seeds" not in first
+
+    job = driver(out)
+    log = job.communicate(timeout=1800)[0]
+    assert job.returncode == 0, log
+    assert "[mv-recipe] 1/4 collect: done before" in log and "[mv-recipe] 2/4 pretrain_q0: done before" in log
+    assert "[mv-recipe] 3/4 more_seeds: running (mv-train q1, mv-train q2)" in log
+    rows = stage_rows(out)
+    assert list(rows) == ["collect", "pretrain_q0", "more_seeds", "training", "evaluate_11000000_shoulder"]
+    assert {s for _, s in rows.values()} == {"done", "total"} and rows["collect"] == first["collect"]
+    assert int(rows["training"][0]) == sum(int(rows[s][0]) for s in ("collect", "pretrain_q0", "more_seeds"))
+    for k in range(3):
+        assert (out / f"q{k}" / "checkpoint.pt").exists()
+    members = read_csv(out / "eval_ensemble" / "eval_subsets.csv", ("views", "success"), "eval_subsets.csv")
+    assert [r["views"] for r in members] == ["shoulder"]
+
+    # another evaluation setting is one more stage; everything else is skipped
+    job = driver(out, "--subsets", "left")
+    log = job.communicate(timeout=900)[0]
+    assert job.returncode == 0, log
+    assert log.count("done before") == 3 and "4/4 evaluate_11000000_left: running" in log
+    assert list(stage_rows(out))[:-1] == list(rows) and "evaluate_11000000_left" in stage_rows(out)
