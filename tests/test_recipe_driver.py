@@ -288,9 +288,17 @@ def test_the_recipe_runs_every_stage_resumes_after_a_kill_and_skips_what_it_fini
     members = read_csv(out / "eval_ensemble" / "eval_subsets.csv", ("views", "success"), "eval_subsets.csv")
     assert [r["views"] for r in members] == ["shoulder"]
 
-    # another evaluation setting is one more stage; everything else is skipped
+    # a job killed once its runs had checkpointed resumes them (--resume; a run folder holding a
+    # checkpoint is refused without it), and another evaluation setting is one more stage
+    ckpt = (out / "q1" / "checkpoint.pt").read_bytes()
+    table = (out / "stages.csv").read_text().splitlines()
+    (out / "stages.csv").write_text(
+        "\n".join(r for r in table if not r.startswith(("more_seeds,", "training,"))) + "\n"
+    )
     job = driver(out, "--subsets", "left")
     log = job.communicate(timeout=900)[0]
     assert job.returncode == 0, log
-    assert log.count("done before") == 3 and "4/4 evaluate_11000000_left: running" in log
-    assert list(stage_rows(out))[:-1] == list(rows) and "evaluate_11000000_left" in stage_rows(out)
+    assert log.count("done before") == 2 and "3/4 more_seeds: running" in log
+    assert "4/4 evaluate_11000000_left: running" in log
+    assert (out / "q1" / "checkpoint.pt").read_bytes() == ckpt  # finished already: nothing more to train
+    assert list(stage_rows(out)) == [*rows, "evaluate_11000000_left"]

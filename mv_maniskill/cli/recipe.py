@@ -296,7 +296,7 @@ def check_settings(cfg: RecipeConfig) -> None:
 # -- stages.csv -----------------------------------------------------------------------------------
 class Stages:
     """The rows of ``OUT/stages.csv``: ``stage, seconds, status`` (done, reused, failed, total),
-    one per stage, rewritten atomically after every change. A file written before the status column
+    one per stage in the order they run, rewritten atomically after every change. A file written before the status column
     existed holds finished stages only: its rows read as done (``training`` as total)."""
 
     def __init__(self, folder: str | os.PathLike):
@@ -329,7 +329,9 @@ class Stages:
     def write(self) -> None:
         from mv_maniskill.data import atomic_write_csv
 
-        atomic_write_csv(self.path, list(self.rows.values()), STAGE_FIELDS)
+        first = [*TRAINING_STAGES, "training"]  # then the evaluations, as they were added
+        order = [s for s in first if s in self.rows] + [s for s in self.rows if s not in first]
+        atomic_write_csv(self.path, [self.rows[s] for s in order], STAGE_FIELDS)
 
 
 def collect_seconds(folder: str) -> int:
