@@ -1,10 +1,11 @@
 """mv-recipe, the staged image recipe: every run's mv-train arguments are those of the bash driver it
-replaced (literal lists of that script's ARGS_OF output), bad settings are one line, stages.csv is
-written whole, and the job runs every stage on the real simulator, resumes after a kill, and skips
-what it finished."""
+replaced (literal lists of that script's ARGS_OF output), scripts/recipe.sh maps its environment
+knobs onto the flags, bad settings are one line, stages.csv is written whole, and the job runs
+every stage on the real simulator, resumes after a kill, and skips what it finished."""
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -215,6 +216,35 @@ def test_stages_csv_reads_the_old_layout_and_is_always_whole(tmp_path):
     ]
     assert Stages(tmp_path).rows == stages.rows
     assert sorted(p.name for p in tmp_path.iterdir()) == ["stages.csv"]  # no temporary file left
+
+
+def wrapper(env: dict[str, str], args_of: int) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        ["bash", str(ROOT / "scripts" / "recipe.sh")],
+        env={**os.environ, **env, "ARGS_OF": str(args_of)},
+        capture_output=True,
+        text=True,
+    )
+
+
+def test_recipe_sh_passes_its_knobs_to_mv_recipe(tmp_path):
+    env, _, q1 = ORIGINAL[1]
+    run = wrapper({**env, "QSEEDS": "2", "SUBSETS": "all", "EVAL_SEED": "3", "TRAIN_EVAL": "5"}, 1)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.splitlines() == q1.replace("--eval-episodes 20", "--eval-episodes 5").split()
+    bad = wrapper({"ENCODER": "mv_nope", "OUT": str(tmp_path / "job")}, 0)
+    assert bad.returncode == 2 and bad.stderr.startswith("mv-recipe: error: unknown image encoder 'mv_nope'")
+    assert bad.stderr.count("\n") == 1 and not (tmp_path / "job").exists()
+
+
+@pytest.mark.heavy  # a bash and a Python start per case
+@pytest.mark.parametrize("env,q0,q1", ORIGINAL, ids=CASE_IDS)
+def test_recipe_sh_prints_the_arguments_it_printed_before(env, q0, q1):
+    for k, expected in ((0, q0), (1, q1)):
+        run = wrapper(env, k)
+        assert run.returncode == 0, run.stderr
+        assert run.stdout.splitlines() == expected.split()
+    assert not (ROOT / "runs" / "x").exists()
 
 
 @pytest.mark.heavy  # an mv-train start

@@ -1,15 +1,13 @@
 """The training recipes (mv_maniskill.recipes) and mv-train --recipe: every recipe validates and builds
 its Q-network, a flag overrides one setting, bad names are one line, the name lands in config.json,
 and each recipe is the command it replaces (the results runs' command.txt and config.json, and
-scripts/recipe.sh's old flags), setting by setting."""
+mv-recipe's runs under the old flags), setting by setting."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import shlex
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -249,7 +247,7 @@ def test_kept_runs_from_before_recipes_load_with_none_and_are_their_recipes():
         assert differences(ours, cfg, ignore=skip) == {}, name
 
 
-# scripts/recipe.sh's qlearn before --recipe: every flag of the mv-train command line it wrote
+# the bash driver's (scripts/recipe.sh's) qlearn before --recipe: every flag of the mv-train command line it wrote
 def old_qlearn_flags(env: dict[str, str], seed: int) -> list[str]:
     encoder = env.get("ENCODER", "mv_dropout")
     updates = 2 if encoder.startswith("sv_") else 1
@@ -300,26 +298,19 @@ RECIPE_SH_CASES = [
 @pytest.mark.parametrize(
     "env", RECIPE_SH_CASES, ids=lambda e: "_".join(f"{k}={v}" for k, v in e.items()) or "default"
 )
-def test_recipe_sh_trains_the_settings_of_its_old_flags(env, tmp_path):
-    """``--recipe stack-large-image`` with the flags recipe.sh now passes is, setting by setting, the
-    TrainConfig its old command line gave, for the pretraining run q0 and a run q2 starting from it;
-    ARGS_OF only prints them (it makes no OUT folder)."""
-    if "OUT" in env:
-        env = {**env, "OUT": str(tmp_path / env["OUT"])}
-    out = Path(env["OUT"]) if "OUT" in env else ROOT / "runs/recipe_MVStackLarge-v1_300"
-    existed = out.exists()
+def test_recipe_driver_trains_the_settings_of_the_old_flags(env):
+    """``--recipe stack-large-image`` with the flags mv-recipe passes (scripts/recipe.sh's knobs
+    ``env`` as its flags) is, setting by setting, the TrainConfig the old command line gave, for the
+    pretraining run q0 and a run q2 starting from it."""
+    from test_recipe_driver import flags
+
+    from mv_maniskill.cli import recipe as driver
+
+    cfg = tyro.cli(driver.RecipeConfig, args=flags(env))
     for seed in (0, 2):
-        run = subprocess.run(
-            ["bash", str(ROOT / "scripts" / "recipe.sh")],
-            env={**os.environ, **env, "ARGS_OF": str(seed)},
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-        new = run.stdout.splitlines()
+        new = driver.qlearn_args(cfg, seed)
         assert new[:2] == ["--recipe", "stack-large-image"]
         old = tyro.cli(TrainConfig, args=old_qlearn_flags(env, seed))
-        cfg = parse(new)
-        assert differences(cfg, old) == {}
-        assert cfg.recipe == "stack-large-image" and old.recipe is None
-    assert out.exists() == existed
+        parsed = parse(new)
+        assert differences(parsed, old) == {}
+        assert parsed.recipe == "stack-large-image" and old.recipe is None
