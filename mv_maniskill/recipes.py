@@ -178,7 +178,7 @@ IMAGE_SETTINGS: dict[str, Any] = dict(
     cache_estimates=True,
     act_cem_samples=64,
 )
-"""The image recipe of scripts/recipe.sh (its run q0): 300 image demonstrations and the same episodes
+"""The image recipe of mv-recipe (its run q0): 300 image demonstrations and the same episodes
 as state labels; mv_dropout's deep spatial-softmax towers pretrained with keypoints to a per-view
 MLP state read-out, frozen, then the offline phase on the cached estimates."""
 
@@ -192,7 +192,7 @@ IMAGE_COMMAND = (
     "--demo-fraction 0.5 --learner.mc-bound --learner.cql-weight 1.0 --cem.num-samples 32 "
     "--cem.num-elites 4 --cem.iterations 3 --learner.precision bfloat16 --replay-episodes 1000 "
     "--checkpoint-interval 1000 --cache-estimates --pretrain-state-dir DIR2 --pretrain-updates 16000 "
-    "--pretrain-keypoints 1.0 (scripts/recipe.sh's run q0)"
+    "--pretrain-keypoints 1.0 (mv-recipe's run q0)"
 )
 
 TINY_SETTINGS: dict[str, Any] = dict(
@@ -247,7 +247,7 @@ def _task_recipes() -> list[Recipe]:
             Recipe(
                 f"{prefix}-image",
                 f"{paper} ({task}) from the three cameras' images (mv_dropout): pretrained to a frozen "
-                "state read-out, then the offline phase (scripts/recipe.sh's run q0)",
+                "state read-out, then the offline phase (mv-recipe's run q0)",
                 {"task": task, **IMAGE_SETTINGS},
                 (IMAGE_DEMOS, STATE_LABELS),
                 IMAGE_COMMAND.format(task=task),

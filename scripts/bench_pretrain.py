@@ -3,7 +3,7 @@
 Usage: .venv/bin/python scripts/bench_pretrain.py [--encoders mv_dropout mv_qagg sv_shoulder sv_rgbd]
                                                   [--steps 20] [--threads 1] [--precision float32]
 
-The recipe's settings (scripts/recipe.sh): 64 px images, deep spatial-softmax towers, embed 256, the
+The recipe's settings (mv-recipe): 64 px images, deep spatial-softmax towers, embed 256, the
 state read-out (view-MLP; per-view for mv_qagg) of Stacking I's 16 numbers, keypoint labels, batch 64.
 Inputs are random uint8 images (uint16 depth for sv_rgbd) of 3 views (1 for sv_*), 20 episodes of 40
 frames, random labels: the cost of a step does not depend on what the images show. The figure to

@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
-# Keep what is worth keeping of a scripts/recipe.sh job under results/: every Q-learning seed through
+# Keep what is worth keeping of an mv-recipe job under results/: every Q-learning seed through
 # scripts/export_run.py (slim checkpoint, config, metrics, curve, command) as PREFIX_q0 .. PREFIX_q{N-1},
 # and PREFIX_ensemble{N}: the ensemble's evaluation cells, the job's stages.csv, its command and an
 # ensemble.json over the exported seeds (so mv-eval --run / mv-drift / mv-table read it as one agent).
-# Usage: bash scripts/export_recipe.sh OUT PREFIX "the recipe.sh command line"
+# Usage: bash scripts/export_recipe.sh OUT PREFIX "the mv-recipe (or scripts/recipe.sh) command line"
 #   e.g. bash scripts/export_recipe.sh runs/recipe_sl_300_mv_towers results/stack_large__mv_towers__recipe300 \
-#          "ENCODER=mv_towers SUBSETS=all DEMOS_FROM=runs/recipe_sl_300 OUT=runs/recipe_sl_300_mv_towers bash scripts/recipe.sh"
+#          "mv-recipe --encoder mv_towers --subsets all --demos-from runs/recipe_sl_300 --out runs/recipe_sl_300_mv_towers"
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=$1 PREFIX=$2 COMMAND=$3

@@ -5,7 +5,7 @@
 #   3. train QT-Opt with the mv_dropout encoder for a few hundred steps (offline phase, then online);
 #   4. evaluate it on every subset of the three cameras (the paper's Table I layout);
 #   5. evaluate the shipped agents that learned Stacking I on a few episodes, so there is a working
-#      agent to see within minutes: the image agent (scripts/recipe.sh from 300 demonstrations: five
+#      agent to see within minutes: the image agent (mv-recipe from 300 demonstrations: five
 #      mv_dropout Q-learning seeds on one pretrained state read-out of the three cameras, acting as one
 #      ensemble: 65.7 % with all views over 300 never-used episodes; results/stack_large__mv_dropout__recipe300_ensemble5)
 #      on every camera subset, and the privileged-state diagnosis
