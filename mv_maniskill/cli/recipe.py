@@ -366,7 +366,7 @@ def _child_env() -> dict[str, str]:
 def _stop(procs: list[subprocess.Popen]) -> None:
     """End the commands still running: a moment to stop on their own (a Ctrl-C reaches them too),
     then SIGTERM, then SIGKILL; a run killed so resumes from its last checkpoint."""
-    for sig, grace in ((None, 5.0), (signal.SIGTERM, 10.0), (signal.SIGKILL, 10.0)):
+    for sig, grace in ((None, 10.0), (signal.SIGTERM, 10.0), (signal.SIGKILL, 10.0)):
         live = [p for p in procs if p.poll() is None]
         if not live:
             return
@@ -477,12 +477,14 @@ def main(argv: list[str] | None = None) -> int:
         if cfg.print_args is not None:
             print("\n".join(qlearn_args(cfg, cfg.print_args)))
             return
-        signal.signal(signal.SIGTERM, _interrupt)  # a kill stops the stages' commands too
+        before = signal.signal(signal.SIGTERM, _interrupt)  # a kill stops the stages' commands too
         try:
             stages = run_recipe(cfg)
         except StageFailed as e:
             failed.append(str(e))
             return
+        finally:
+            signal.signal(signal.SIGTERM, before)
         print(stages.path.read_text(), end="")
 
     code = run_cli(
