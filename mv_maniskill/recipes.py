@@ -33,8 +33,8 @@ from typing import Any
 
 from mv_maniskill.agents.cem import CEMConfig
 from mv_maniskill.agents.learner import LearnerConfig
-from mv_maniskill.agents.run import UsageError
 from mv_maniskill.agents.trainer import TrainConfig
+from mv_maniskill.cli.common import UsageError
 from mv_maniskill.synthetic import ENV_ID as SYNTHETIC_TASK
 
 DERIVED = ("views", "resolution")

@@ -216,8 +216,8 @@ def test_config_json_round_trips_every_setting(tmp_path):
 
 
 def test_head_hidden_sets_the_heads_width_and_runs_before_it_keep_theirs():
-    from mv_maniskill.agents.run import UsageError
     from mv_maniskill.agents.trainer import TrainConfig
+    from mv_maniskill.cli.common import UsageError
 
     def width(cfg: TrainConfig) -> int:
         return cfg.build_qnetwork().heads[0].mlp[-1].in_features

@@ -23,7 +23,6 @@ import torch
 
 from mv_maniskill.agents.run import (
     RunFolder,
-    UsageError,
     load_run,
     plain_state,
     read_checkpoint,
@@ -31,6 +30,7 @@ from mv_maniskill.agents.run import (
 )
 from mv_maniskill.agents.trainer import TrainConfig, Trainer
 from mv_maniskill.cli import collect
+from mv_maniskill.cli.common import UsageError
 from mv_maniskill.cli.drift import main as drift_main
 from mv_maniskill.cli.evaluate import main as eval_main
 from mv_maniskill.cli.evaluate import read_rows

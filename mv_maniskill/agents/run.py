@@ -31,6 +31,7 @@ from typing import Any
 
 import torch
 
+from mv_maniskill.cli.common import UsageError
 from mv_maniskill.data import (
     EpisodeDir,
     atomic_write_bytes,
@@ -41,11 +42,6 @@ from mv_maniskill.data import (
     first_line,
     read_json,
 )
-
-
-class UsageError(ValueError):
-    """A user mistake reported as one line on stderr with exit code 2."""
-
 
 RESUMABLE_CHANGES = frozenset(
     {

@@ -13,7 +13,8 @@ format: ``env_step,update,key,value`` with keys grouped ``losses/``, ``q/``, ``e
 ``time/``), ``learning_curve.png`` and ``episodes/`` (every collected episode, in the
 :mod:`mv_maniskill.data` format; the replay is rebuilt from them on resume). Resuming restores the
 learner, replay, RNGs and counters; episodes in progress at the checkpoint are dropped (the envs are
-reset). Bad settings raise :class:`UsageError` (a ``ValueError``) with a one-line message.
+reset). Bad settings raise :class:`mv_maniskill.cli.common.UsageError` (a ``ValueError``) with a
+one-line message.
 """
 
 from __future__ import annotations
@@ -49,13 +50,13 @@ from mv_maniskill.agents.networks import ACTION_FEATURES, CHANNELS, EMBED_DIM, M
 from mv_maniskill.agents.replay import EpisodeReplay
 from mv_maniskill.agents.run import (
     RunFolder,
-    UsageError,
     config_dict,
     config_mismatch,
     dataclass_from_dict,
     load_run,
     read_config_json,
 )
+from mv_maniskill.cli.common import UsageError
 from mv_maniskill.data import LOCK_FILE, EpisodeDir, FolderLock
 from mv_maniskill.envs import BACKENDS
 from mv_maniskill.synthetic import ENV_ID as SYNTHETIC_TASK

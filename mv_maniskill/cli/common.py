@@ -1,9 +1,18 @@
-"""Shared command-line plumbing: a user error is one line on stderr and exit code 2, never a traceback."""
+"""Shared command-line plumbing: a user error is one line on stderr and exit code 2, never a traceback.
+
+:class:`UsageError` is the library's way of saying "the user asked for something that cannot be
+done" (a bad setting, a run folder that does not match); it depends on nothing else of the package,
+so any layer may raise it and every command prints it the same way."""
 
 from __future__ import annotations
 
 import sys
 from collections.abc import Callable
+
+
+class UsageError(ValueError):
+    """A user mistake reported as one line on stderr with exit code 2."""
+
 
 USER_ERRORS: tuple[type[BaseException], ...] = (ValueError, FileNotFoundError, FileExistsError, MemoryError)
 """Exceptions that mean bad input (unknown task, camera, encoder, path, a checkpoint that does not

@@ -23,8 +23,8 @@ import sys
 import tyro
 
 from mv_maniskill import recipes
-from mv_maniskill.agents.run import UsageError
 from mv_maniskill.agents.trainer import TrainConfig, Trainer
+from mv_maniskill.cli.common import UsageError, run_cli
 
 DESCRIPTION = (
     f"{TrainConfig.__doc__} Start from a named preset with --recipe NAME (mv-train --list-recipes "
@@ -67,8 +67,6 @@ def parse(argv: list[str]) -> TrainConfig:
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point ``mv-train``."""
-    from mv_maniskill.cli.common import run_cli
-
     argv = list(sys.argv[1:] if argv is None else argv)
     parsed: list[TrainConfig] = []
 
