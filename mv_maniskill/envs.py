@@ -11,10 +11,13 @@
   processes (ManiSkill's CPU backend holds one env per process); ``backend="gpu"`` instead builds
   ``num_envs`` envs in one process on PhysX GPU simulation with batched rendering, wrapped in
   ``ManiSkillVectorEnv`` (torch tensors on the GPU).
+- ``make_envs(cfg, num_envs)``: the vector env a training run (or ``mv-eval`` of one) acts in, made
+  from the run's settings; a task that cannot be made is a one-line ``UsageError``.
 """
 
 from __future__ import annotations
 
+import numbers
 import os
 from collections.abc import Callable, Sequence
 from functools import partial
@@ -22,6 +25,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from .cli.common import UsageError
 from .interface import PaperObservationWrapper
 from .tasks import check_task, is_simulated
 
@@ -123,6 +127,45 @@ def make_vec_env(
     if num_envs == 1:
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=autoreset_mode)
     return gym.vector.AsyncVectorEnv(fns, context="forkserver", autoreset_mode=autoreset_mode)
+
+
+def make_envs(cfg: Any, num_envs: int, **env_kwargs: Any):
+    """The vector env of ``cfg.task`` rendering only the agent's views, at its resolution and obs mode.
+
+    ``cfg`` is a run's settings (a :class:`mv_maniskill.agents.config.TrainConfig`; read here:
+    ``task``, ``backend``, ``obs_mode``, ``resolution``, ``views`` and ``step_penalty``);
+    ``env_kwargs``: further task settings, e.g. ``camera_noise`` and ``bin_noise`` for a drift test.
+    ``UsageError`` naming the task when it cannot be made."""
+    try:
+        return make_vec_env(
+            cfg.task,
+            num_envs,
+            backend=cfg.backend,
+            obs_mode=cfg.obs_mode,
+            resolution=cfg.resolution,
+            cameras=cfg.views,
+            step_penalty=cfg.step_penalty,
+            **env_kwargs,
+        )
+    except (ValueError, KeyError) as e:
+        raise UsageError(f"cannot make task {cfg.task!r}: {e}") from None
+    except Exception as e:
+        if type(e).__module__.startswith("gymnasium"):
+            raise UsageError(f"cannot make task {cfg.task!r}: {e}") from None
+        raise
+
+
+def max_episode_steps(envs) -> int:
+    """The vector env's time limit (100 when it does not say): what the replay's memory estimate
+    assumes of an episode."""
+    for get in (lambda: envs.get_attr("max_episode_steps")[0], lambda: envs.spec.max_episode_steps):
+        try:
+            v = get()
+            if isinstance(v, numbers.Integral) and v > 0:
+                return int(v)
+        except Exception:
+            pass
+    return 100
 
 
 def random_actions(rng, num: int | None = None):

@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from torch.profiler import ProfilerActivity, profile
 
-from mv_maniskill.agents import ENCODERS, CEMSampler, Learner, LearnerConfig, build_qnetwork
+from mv_maniskill.agents import ENCODERS, CEMSampler, Learner, LearnerConfig, ModelConfig, build_qnetwork
 from mv_maniskill.agents.cem import CEMConfig
 from mv_maniskill.agents.collect import QPolicy
 from mv_maniskill.agents.encoders import PRIVILEGED_ENCODERS, SINGLE_VIEW_ENCODERS
@@ -129,16 +129,18 @@ def main() -> None:
         rng = np.random.default_rng(0)  # every row sees the same inputs
         torch.manual_seed(0)
         qnet = build_qnetwork(
-            name,
+            ModelConfig(
+                encoder=name,
+                embed_dim=args.embed_dim,
+                layer_norm=True,
+                head_merge=args.head_merge,
+                action_features="canonical",
+                tower=tower,
+                head_hidden=hidden or None,
+            ),
             v,
             args.resolution,
-            embed_dim=args.embed_dim,
-            layer_norm=True,
             state_dim=state_dim,
-            merge=args.head_merge,
-            action_features="canonical",
-            tower=tower,
-            head_hidden=hidden or None,
         ).to(args.device)
         cfg = LearnerConfig(precision=precision, cql_weight=args.cql_weight, n_step=args.n_step)
         learner = Learner(qnet, cfg, CEMSampler(cem_cfg))

@@ -19,7 +19,7 @@ import time
 import numpy as np
 import torch
 
-from mv_maniskill.agents import build_qnetwork
+from mv_maniskill.agents import ModelConfig, build_qnetwork
 from mv_maniskill.agents.encoders import SINGLE_VIEW_ENCODERS
 from mv_maniskill.agents.pretrain import KEYPOINT_SCALE, StatePretrainer
 
@@ -36,18 +36,20 @@ def main() -> None:
     for name in args.encoders:
         views = 1 if name in SINGLE_VIEW_ENCODERS else 3
         qnet = build_qnetwork(
-            name,
+            ModelConfig(
+                encoder=name,
+                embed_dim=256,
+                tower="deep_spatial_softmax",
+                state_readout=True,
+                readout_head="per_view" if name == "mv_qagg" else "view_mlp",
+                layer_norm=True,
+                head_merge="concat",
+                action_features="canonical",
+                dropout_all_views=0.5 if name == "mv_dropout" else None,
+            ),
             views,
             64,
-            embed_dim=256,
-            tower="deep_spatial_softmax",
-            state_readout=True,
             state_dim=16,
-            readout_head="per_view" if name == "mv_qagg" else "view_mlp",
-            layer_norm=True,
-            merge="concat",
-            action_features="canonical",
-            dropout_all_views=0.5 if name == "mv_dropout" else None,
         )
         rng = np.random.default_rng(0)
         shape = (40, views, 64, 64)

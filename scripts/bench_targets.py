@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 import mv_maniskill.agents.learner as learner_module
-from mv_maniskill.agents import CEMSampler, Learner, LearnerConfig, build_qnetwork
+from mv_maniskill.agents import CEMSampler, Learner, LearnerConfig, ModelConfig, build_qnetwork
 from mv_maniskill.agents.cem import CEMConfig
 
 
@@ -29,10 +29,7 @@ def main() -> None:
     p.add_argument("--batch-size", type=int, default=64)
     args = p.parse_args()
     torch.set_num_threads(1)
-    q = build_qnetwork(
-        "mv_towers", 3, 64, embed_dim=256, channels=32, layer_norm=True, state_dim=16, merge="concat",
-        action_features="canonical", tower="deep_spatial_softmax", state_readout=True,
-    )  # fmt: skip
+    q = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=256, channels=32, layer_norm=True, head_merge="concat", action_features="canonical", tower="deep_spatial_softmax", state_readout=True), 3, 64, state_dim=16)  # fmt: skip
     cfg = LearnerConfig(batch_size=args.batch_size, n_step=3, mc_bound=True, cql_weight=1.0, lr=1e-4)
     learner = Learner(q, cfg, CEMSampler(CEMConfig(num_samples=32, num_elites=4, iterations=3)), seed=0)
     learner.freeze([q.encoder.image_encoder, q.encoder.readout])

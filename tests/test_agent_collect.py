@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from mv_maniskill.agents import CEMSampler, build_qnetwork
+from mv_maniskill.agents import CEMSampler, ModelConfig, build_qnetwork
 from mv_maniskill.agents.collect import Collector, ExplorationConfig, QPolicy, evaluate
 from mv_maniskill.data import validate_episode
 from mv_maniskill.envs import make_vec_env
@@ -42,7 +42,7 @@ class CountingEnv(gym.Env):
 @pytest.mark.parametrize("mode", [gym.vector.AutoresetMode.NEXT_STEP, gym.vector.AutoresetMode.SAME_STEP])
 def test_episodes_are_whole_in_both_autoreset_modes(mode):
     envs = gym.vector.SyncVectorEnv([lambda n=n: CountingEnv(2 + n) for n in range(2)], autoreset_mode=mode)
-    qnet = build_qnetwork("mv_towers", 3, 4, embed_dim=8, channels=4)
+    qnet = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=8, channels=4), 3, 4)
     col = Collector(envs, QPolicy(qnet, CEMSampler(), torch.Generator().manual_seed(0)), [0, 1, 2])
     got = {0: [], 1: []}
     for _ in range(12):
@@ -64,7 +64,7 @@ def test_restart_drops_unfinished_episodes_and_starts_whole_ones(mode):
     # holds 2 transitions of its second episode and env 1 holds 1; with NEXT_STEP the step after an
     # episode's end only resets, so env 0 holds 1 and env 1 none
     envs = gym.vector.SyncVectorEnv([lambda n=n: CountingEnv(3 + n) for n in range(2)], autoreset_mode=mode)
-    qnet = build_qnetwork("mv_towers", 3, 4, embed_dim=8, channels=4)
+    qnet = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=8, channels=4), 3, 4)
     col = Collector(envs, QPolicy(qnet, CEMSampler(), torch.Generator().manual_seed(0)), [0, 1, 2])
     for _ in range(5):
         col.step()
@@ -82,7 +82,7 @@ def test_restart_drops_unfinished_episodes_and_starts_whole_ones(mode):
 
 def test_synthetic_env_collection_and_eval():
     envs = make_vec_env("MVSynthetic-v0", 3)
-    qnet = build_qnetwork("mv_qagg", 3, 16, embed_dim=8, channels=4)
+    qnet = build_qnetwork(ModelConfig(encoder="mv_qagg", embed_dim=8, channels=4), 3, 16)
     policy = QPolicy(qnet, CEMSampler(), torch.Generator().manual_seed(0))
     col = Collector(envs, policy, [0, 1, 2], explore_config=ExplorationConfig(epsilon=1.0), seed=0)
     eps = [ep for _ in range(20) for _, ep in col.step()]
@@ -137,7 +137,7 @@ def test_torch_vector_env_with_batched_final_observation():
         [lambda n=n: CountingEnv(2 + n) for n in range(2)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
     )
     envs = TorchBatchedFinalObs(base)
-    qnet = build_qnetwork("mv_siamese", 3, 4, embed_dim=8, channels=4)
+    qnet = build_qnetwork(ModelConfig(encoder="mv_siamese", embed_dim=8, channels=4), 3, 4)
     col = Collector(envs, QPolicy(qnet, CEMSampler(), torch.Generator().manual_seed(0)), [0, 1, 2])
     eps = [(i, ep) for _ in range(8) for i, ep in col.step()]
     assert len(eps) >= 4
@@ -156,7 +156,7 @@ def test_final_observations_are_copied_once_per_step_however_many_envs_end(num_e
         [lambda: CountingEnv(3) for _ in range(num_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
     )
     envs = TorchBatchedFinalObs(base)
-    qnet = build_qnetwork("mv_siamese", 3, 4, embed_dim=8, channels=4)
+    qnet = build_qnetwork(ModelConfig(encoder="mv_siamese", embed_dim=8, channels=4), 3, 4)
     col = Collector(envs, QPolicy(qnet, CEMSampler(), torch.Generator().manual_seed(0)), [0, 1, 2])
     calls = []
     real = collect.to_numpy

@@ -7,7 +7,7 @@ import pytest
 import torch
 from scipy import stats
 
-from mv_maniskill.agents import ENCODERS, build_qnetwork
+from mv_maniskill.agents import ENCODERS, ModelConfig, build_qnetwork
 from mv_maniskill.agents.encoders import (
     PRIVILEGED_ENCODERS,
     SINGLE_VIEW_ENCODERS,
@@ -60,7 +60,7 @@ def tower_views(name: str, tower: str, v: int) -> set[int]:
 def test_shapes_and_gradients_for_every_view_subset(name, tower):
     v = 1 if name in SINGLE_VIEW_ENCODERS else 3
     torch.manual_seed(0)
-    qnet = build_qnetwork(name, v, RES, embed_dim=16, channels=8, tower=tower)
+    qnet = build_qnetwork(ModelConfig(encoder=name, embed_dim=16, channels=8, tower=tower), v, RES)
     qnet.eval()  # evaluation: the given mask is used as is (no sensor dropout)
     obs = obs_batch(4, v, qnet.uses_depth)
     actions = torch.rand(4, 6)
@@ -81,7 +81,7 @@ def test_shapes_and_gradients_for_every_view_subset(name, tower):
 @pytest.mark.parametrize("name", ["mv_towers", "mv_dropout", "mv_siamese", "mv_qagg"])
 def test_masked_views_are_ignored_not_zeroed(name):
     # changing the images of a masked-out view changes nothing; feeding it as zeros would not be the same
-    qnet = build_qnetwork(name, 3, RES, embed_dim=16, channels=8).eval()
+    qnet = build_qnetwork(ModelConfig(encoder=name, embed_dim=16, channels=8), 3, RES).eval()
     obs = obs_batch(3, 3, False)
     other = {k: t.clone() for k, t in obs.items()}
     other["rgb"][:, 2] = 255 - other["rgb"][:, 2]
@@ -132,8 +132,8 @@ def test_view_embeddings_are_what_the_encoder_fuses(name):
 
 def test_empty_mask_and_unknown_names_raise():
     with pytest.raises(ValueError, match="unknown tower 'resnet'; valid towers are strided, spatial_softmax"):
-        build_qnetwork("mv_towers", 3, RES, tower="resnet")
-    qnet = build_qnetwork("mv_towers", 3, RES, embed_dim=16, channels=8)
+        build_qnetwork(ModelConfig(encoder="mv_towers", tower="resnet"), 3, RES)
+    qnet = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=16, channels=8), 3, RES)
     with pytest.raises(ValueError, match="keeps no view"):
         qnet(obs_batch(2, 3, False), torch.rand(2, 6), torch.zeros(3, dtype=torch.bool))
     with pytest.raises(ValueError, match="valid encoders are sv_shoulder, sv_rgbd, mv_towers"):
@@ -143,7 +143,7 @@ def test_empty_mask_and_unknown_names_raise():
 
 
 def test_only_images_and_gripper_reach_the_network():
-    qnet = build_qnetwork("mv_towers", 3, RES, embed_dim=16, channels=8)
+    qnet = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=16, channels=8), 3, RES)
     obs = obs_batch(2, 3, False)
     obs["state"] = torch.zeros(2, 7)
     with pytest.raises(ValueError, match="extra keys state"):
@@ -179,18 +179,22 @@ def test_sensor_dropout_all_views_share():
 def test_dropout_all_views_one_is_the_plain_towers():
     """A dropout encoder that always keeps every view gives in training mode what it gives in eval
     mode with no mask; other encoders refuse the setting."""
-    qnet = build_qnetwork("mv_dropout", 3, RES, embed_dim=16, channels=8, dropout_all_views=1.0)
+    qnet = build_qnetwork(
+        ModelConfig(encoder="mv_dropout", embed_dim=16, channels=8, dropout_all_views=1.0), 3, RES
+    )
     obs, a = obs_batch(16, 3, False), torch.rand(16, 6)
     qnet.eval()
     ref = qnet(obs, a)
     qnet.train()
     torch.testing.assert_close(qnet(obs, a), ref)
     with pytest.raises(ValueError, match="setting of mv_dropout, not of mv_towers"):
-        build_qnetwork("mv_towers", 3, RES, embed_dim=16, channels=8, dropout_all_views=0.5)
+        build_qnetwork(
+            ModelConfig(encoder="mv_towers", embed_dim=16, channels=8, dropout_all_views=0.5), 3, RES
+        )
 
 
 def test_dropout_only_in_training_mode():
-    qnet = build_qnetwork("mv_dropout", 3, RES, embed_dim=16, channels=8)
+    qnet = build_qnetwork(ModelConfig(encoder="mv_dropout", embed_dim=16, channels=8), 3, RES)
     obs, a = obs_batch(64, 3, False), torch.rand(64, 6)
     qnet.eval()
     torch.testing.assert_close(qnet(obs, a), qnet(obs, a))
@@ -205,7 +209,10 @@ def test_dropout_only_in_training_mode():
 def test_view_mlp_readout_ignores_masked_views_and_matches_the_linear_one_in_shape(encoder):
     torch.manual_seed(0)
     qnet = build_qnetwork(
-        encoder, 3, RES, embed_dim=16, channels=8, state_dim=16, state_readout=True, readout_head="view_mlp"
+        ModelConfig(encoder=encoder, embed_dim=16, channels=8, state_readout=True, readout_head="view_mlp"),
+        3,
+        RES,
+        state_dim=16,
     ).eval()
     enc = qnet.encoder
     obs = obs_batch(8, 3, False)
@@ -217,16 +224,30 @@ def test_view_mlp_readout_ignores_masked_views_and_matches_the_linear_one_in_sha
         assert est.shape == (8, 16)
         torch.testing.assert_close(enc.estimate(other, keep), est)  # the masked view is not read
         assert not torch.allclose(enc.estimate(other), enc.estimate(obs["rgb"]))  # an unmasked one is
-    linear = build_qnetwork(encoder, 3, RES, embed_dim=16, channels=8, state_dim=16, state_readout=True)
+    linear = build_qnetwork(
+        ModelConfig(encoder=encoder, embed_dim=16, channels=8, state_readout=True), 3, RES, state_dim=16
+    )
     assert linear.encoder.readout.out_features == enc.readout.out_features == 16
     with pytest.raises(ValueError, match="valid heads are linear, view_mlp, per_view"):
-        build_qnetwork(encoder, 3, RES, embed_dim=16, state_dim=16, state_readout=True, readout_head="x")
+        build_qnetwork(
+            ModelConfig(encoder=encoder, embed_dim=16, state_readout=True, readout_head="x"),
+            3,
+            RES,
+            state_dim=16,
+        )
 
 
 def test_qagg_readout_estimates_the_state_from_each_view_alone_and_averages_the_kept_views_q():
     torch.manual_seed(0)
+    # raw action features: the heads called one by one below read the actions as given
+    model = ModelConfig(
+        "mv_qagg", 16, channels=8, state_readout=True, readout_head="per_view", action_features="raw"
+    )
     qnet = build_qnetwork(
-        "mv_qagg", 3, RES, embed_dim=16, channels=8, state_dim=16, state_readout=True, readout_head="per_view"
+        model,
+        3,
+        RES,
+        state_dim=16,
     ).eval()
     enc = qnet.encoder
     assert enc.num_heads == len(qnet.heads) == 3 and enc.estimate_size == 48
@@ -250,20 +271,28 @@ def test_qagg_readout_estimates_the_state_from_each_view_alone_and_averages_the_
         # the cached estimate embeds as the images do
         cached = qnet.score(qnet.encode_estimate(enc.estimate(obs["rgb"]), obs["gripper"]), act)
         torch.testing.assert_close(cached, qnet.score(state, act))
-    with pytest.raises(ValueError, match="takes only it; got QAggregateEncoder with 'view_mlp'"):
+    with pytest.raises(ValueError, match="its state read-out is --readout-head per_view, which is its alone"):
         build_qnetwork(
-            "mv_qagg", 3, RES, embed_dim=16, state_dim=16, state_readout=True, readout_head="view_mlp"
+            ModelConfig(encoder="mv_qagg", embed_dim=16, state_readout=True, readout_head="view_mlp"),
+            3,
+            RES,
+            state_dim=16,
         )
-    with pytest.raises(ValueError, match="got MultiTowerEncoder with 'per_view'"):
+    with pytest.raises(
+        ValueError, match=r"which is its alone \(got --encoder mv_towers --readout-head per_view\)"
+    ):
         build_qnetwork(
-            "mv_towers", 3, RES, embed_dim=16, state_dim=16, state_readout=True, readout_head="per_view"
+            ModelConfig(encoder="mv_towers", embed_dim=16, state_readout=True, readout_head="per_view"),
+            3,
+            RES,
+            state_dim=16,
         )
 
 
 def test_an_ensemble_scores_the_mean_probability_of_its_members():
     torch.manual_seed(0)
-    a = build_qnetwork("mv_towers", 3, RES, embed_dim=16, channels=8).eval()
-    b = build_qnetwork("mv_towers", 3, RES, embed_dim=16, channels=8).eval()
+    a = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=16, channels=8), 3, RES).eval()
+    b = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=16, channels=8), 3, RES).eval()
     obs, act = obs_batch(5, 3, False), torch.rand(5, 4, 6)
     with torch.no_grad():
         pa, pb = torch.sigmoid(a(obs, act)), torch.sigmoid(b(obs, act))
@@ -320,7 +349,7 @@ def test_fine_state_features_are_the_tool_offsets_at_millimetre_scale_from_the_r
 def test_a_fine_state_run_loads_with_its_state_size_read_from_its_weights(tmp_path):
     from mv_maniskill.agents.encoders import ENCODERS
 
-    q = build_qnetwork("state_mlp_fine", 1, 64, embed_dim=8, state_dim=28)
+    q = build_qnetwork(ModelConfig(encoder="state_mlp_fine", embed_dim=8), 1, 64, state_dim=28)
     width = q.encoder.mlp[0].in_features
     assert width == 28 + 2 * 12
     assert ENCODERS["state_mlp_fine"].state_dim_of(width) == 28

@@ -11,6 +11,7 @@ from mv_maniskill.agents import (
     EpisodeReplay,
     Learner,
     LearnerConfig,
+    ModelConfig,
     build_qnetwork,
     set_deterministic,
 )
@@ -33,7 +34,7 @@ def one_thread():
 
 def make(seed: int, demos) -> tuple[Learner, EpisodeReplay]:
     set_deterministic(seed)
-    q = build_qnetwork("mv_dropout", 3, 16, embed_dim=16, channels=8)
+    q = build_qnetwork(ModelConfig(encoder="mv_dropout", embed_dim=16, channels=8), 3, 16)
     learner = Learner(q, LearnerConfig(batch_size=16, lag_every=25), CEMSampler(), seed=seed)
     replay = EpisodeReplay(10, (3, 16, 16), 6, seed=seed)
     replay.add_demos(demos, VIEWS)
@@ -131,7 +132,9 @@ def test_a_frozen_dropout_encoder_sees_every_view_in_updates(tmp_path):
 def test_a_frozen_estimator_is_shared_with_the_targets_and_runs_once_per_batch(tmp_path):
     demos = record_demos(tmp_path / "demos", 4, seed=5)
     set_deterministic(0)
-    q = build_qnetwork("mv_towers", 3, 16, embed_dim=16, channels=8, state_dim=5, state_readout=True)
+    q = build_qnetwork(
+        ModelConfig(encoder="mv_towers", embed_dim=16, channels=8, state_readout=True), 3, 16, state_dim=5
+    )
     learner = Learner(q, LearnerConfig(batch_size=8), CEMSampler(), seed=0)
     replay = EpisodeReplay(10, (3, 16, 16), 6, seed=0)
     replay.add_demos(demos, VIEWS)
@@ -175,7 +178,9 @@ def test_cached_estimates_learn_as_the_towers_would(tmp_path):
     runs = {}
     for cached in (False, True):
         set_deterministic(0)
-        q = build_qnetwork("mv_towers", 3, 16, embed_dim=16, channels=8, state_dim=5, state_readout=True)
+        q = build_qnetwork(
+            ModelConfig(encoder="mv_towers", embed_dim=16, channels=8, state_readout=True), 3, 16, state_dim=5
+        )
         learner = Learner(q, LearnerConfig(batch_size=8, augment_pad=0, lag_every=5), CEMSampler(), seed=0)
         replay = EpisodeReplay(10, (3, 16, 16), 6, seed=0)
         replay.add_demos(demos, VIEWS)
@@ -216,7 +221,10 @@ def test_each_labelled_part_of_an_update_runs_once_and_the_head_width_is_the_set
 
     set_deterministic(0)
     q = build_qnetwork(
-        "state_mlp", 3, 64, embed_dim=32, state_dim=5, merge="concat", layer_norm=True, head_hidden=24
+        ModelConfig(encoder="state_mlp", embed_dim=32, head_merge="concat", layer_norm=True, head_hidden=24),
+        3,
+        64,
+        state_dim=5,
     )
     head = q.heads[0].mlp
     assert head[0].in_features == 32 + 6 and head[0].out_features == 24 and head[-1].in_features == 24

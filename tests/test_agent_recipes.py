@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from mv_maniskill.agents import build_qnetwork
+from mv_maniskill.agents import ModelConfig, build_qnetwork
 from mv_maniskill.agents.augment import random_shift, shift_with_offsets
 from mv_maniskill.agents.learner import Learner, LearnerConfig
 from mv_maniskill.agents.replay import EpisodeReplay
@@ -151,7 +151,8 @@ def test_shift_offsets_say_where_a_pixel_went():
 
 def test_conservative_term_pushes_random_actions_down_and_layer_norm_is_there():
     torch.manual_seed(0)
-    q = build_qnetwork("state_mlp", 3, 8, embed_dim=16, layer_norm=True, state_dim=4)
+    model = ModelConfig(encoder="state_mlp", embed_dim=16, layer_norm=True, action_features="raw")
+    q = build_qnetwork(model, 3, 8, state_dim=4)
     assert any(isinstance(m, torch.nn.LayerNorm) for m in q.modules())
     cfg = LearnerConfig(
         batch_size=32, conservative_weight=1.0, mc_bound=False, conservative_policy=False, cql_weight=0.0
@@ -211,7 +212,7 @@ def test_bf16_and_float32_learners_agree_on_a_fixed_batch():
     out = {}
     for precision in ("float32", "bfloat16"):
         torch.manual_seed(0)
-        q = build_qnetwork("mv_towers", 3, 16, embed_dim=16, channels=8, layer_norm=True)
+        q = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=16, channels=8, layer_norm=True), 3, 16)
         learner = Learner(q, LearnerConfig(precision=precision, augment_pad=0), seed=0)
         assert learner.precision == precision
         # the convs of the online and the target networks really run in the learner's precision
@@ -234,7 +235,12 @@ def test_bf16_and_float32_learners_agree_on_a_fixed_batch():
 
 
 def test_concat_head_scores_every_action_and_bad_merge_is_refused():
-    q = build_qnetwork("state_mlp", 3, 8, embed_dim=16, layer_norm=True, state_dim=4, merge="concat")
+    q = build_qnetwork(
+        ModelConfig(encoder="state_mlp", embed_dim=16, layer_norm=True, head_merge="concat"),
+        3,
+        8,
+        state_dim=4,
+    )
     st = q.encode({"state": torch.randn(5, 4), "gripper": torch.zeros(5, 1)})
     a = torch.rand(5, 7, 6)
     full = q.score(st, a)
@@ -243,7 +249,7 @@ def test_concat_head_scores_every_action_and_bad_merge_is_refused():
     single = torch.cat([q.score(st, a[:, k : k + 1]) for k in range(7)], 1)
     torch.testing.assert_close(full, single)
     with pytest.raises(ValueError, match="valid merges are add, concat"):
-        build_qnetwork("state_mlp", 3, 8, state_dim=4, merge="multiply")
+        build_qnetwork(ModelConfig(encoder="state_mlp", head_merge="multiply"), 3, 8, state_dim=4)
 
 
 def test_canonical_actions_give_equivalent_actions_one_value():
@@ -269,7 +275,10 @@ def test_canonical_actions_give_equivalent_actions_one_value():
     torch.testing.assert_close(opened[2:4], torch.tensor([move + [1, 0, 0]] * 2))
     torch.testing.assert_close(closed[4], torch.tensor([0.0, 0, 0, 0, 1, 1]))
     q = build_qnetwork(
-        "state_mlp", 3, 8, embed_dim=16, state_dim=4, merge="concat", action_features="canonical"
+        ModelConfig(encoder="state_mlp", embed_dim=16, head_merge="concat", action_features="canonical"),
+        3,
+        8,
+        state_dim=4,
     )
     st = q.encode({"state": torch.randn(2, 4), "gripper": torch.tensor([[1.0], [0.0]])})
     s = q.score(st, a[None].expand(2, -1, -1))
@@ -280,7 +289,7 @@ def test_canonical_actions_give_equivalent_actions_one_value():
     other[:3] = -0.5
     torch.testing.assert_close(q.score(st, other.expand(2, 1, 6))[:, 0], s[:, 4])
     with pytest.raises(ValueError, match="valid are canonical, raw"):
-        build_qnetwork("state_mlp", 3, 8, state_dim=4, action_features="onehot")
+        build_qnetwork(ModelConfig(encoder="state_mlp", action_features="onehot"), 3, 8, state_dim=4)
 
 
 def test_cql_gap_holds_the_maximisers_pick_to_the_data_value():
@@ -303,7 +312,7 @@ def test_cql_gap_holds_the_maximisers_pick_to_the_data_value():
     gaps = {}
     for w in (0.0, 0.1):
         torch.manual_seed(0)
-        q = build_qnetwork("state_mlp", 3, 8, embed_dim=16, layer_norm=True, state_dim=4)
+        q = build_qnetwork(ModelConfig(encoder="state_mlp", embed_dim=16, layer_norm=True), 3, 8, state_dim=4)
         cfg = LearnerConfig(batch_size=32, conservative_weight=0.0, mc_bound=False, cql_weight=w)
         learner = Learner(q, cfg)
         for _ in range(300):

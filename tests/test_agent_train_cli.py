@@ -16,6 +16,7 @@ from mv_maniskill.cli.train import main
 from mv_maniskill.data import EpisodeDir
 from mv_maniskill.synthetic import record_demos
 
+ROOT = Path(__file__).resolve().parents[1]
 TINY = [
     "--task", "MVSynthetic-v0", "--encoder", "mv_dropout", "--num-envs", "2", "--embed-dim", "16",
     "--channels", "8", "--synthetic-demos", "20", "--eval-episodes", "4", "--torch-threads", "1",
@@ -166,6 +167,27 @@ def test_settings_added_after_a_run_match_at_their_defaults():
     assert config_mismatch(saved, now) != []  # without defaults every missing setting differs
 
 
+def test_a_setting_that_moved_is_read_where_an_older_run_wrote_it():
+    from mv_maniskill.agents.config import TrainConfig, upgrade_config_dict
+    from mv_maniskill.agents.run import config_mismatch
+
+    now = TrainConfig(task="MVSynthetic-v0", gamma=0.9).to_dict()
+    defaults = TrainConfig(task="MVSynthetic-v0").to_dict()
+    saved = {k: v for k, v in now.items() if k != "gamma"}
+    saved["learner"] = {**now["learner"], "gamma": 0.9}  # where runs before the move kept it
+    assert TrainConfig.from_dict(saved).gamma == 0.9
+    assert config_mismatch(upgrade_config_dict(saved), now, defaults) == []
+    other = TrainConfig(task="MVSynthetic-v0", gamma=0.95).to_dict()
+    assert config_mismatch(upgrade_config_dict(saved), other, defaults) == [
+        "gamma (checkpoint 0.9, now 0.95)"
+    ]
+    assert saved["learner"]["gamma"] == 0.9 and "gamma" not in saved  # the dict read is left as it was
+    shipped = json.loads(
+        (ROOT / "results" / "insertion__state_mlp__offline_cql1" / "config.json").read_text()
+    )
+    assert TrainConfig.from_dict(shipped).gamma == shipped["learner"]["gamma"]
+
+
 @pytest.mark.heavy
 def test_two_seeded_runs_give_the_same_run(tmp_path):
     """The whole Trainer (demos, collection, exploration, updates, evaluation) is a function of its seed."""
@@ -197,7 +219,8 @@ def test_config_json_round_trips_every_setting(tmp_path):
         encoder="sv_shoulder",
         demo_dir=Path("demos/x"),
         dropout_all_views=None,
-        learner=LearnerConfig(gamma=0.95, n_step=3, precision="bfloat16"),
+        gamma=0.95,
+        learner=LearnerConfig(n_step=3, precision="bfloat16"),
         cem=CEMConfig(num_samples=48),
         act_cem_samples=None,
     )

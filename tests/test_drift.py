@@ -5,7 +5,8 @@ import csv
 import numpy as np
 import pytest
 
-from mv_maniskill.agents.trainer import TrainConfig, make_envs
+from mv_maniskill.agents.trainer import TrainConfig
+from mv_maniskill.envs import make_envs
 from mv_maniskill.framing import episode_cameras
 from mv_maniskill.interface import CAMERAS
 

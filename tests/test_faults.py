@@ -263,7 +263,8 @@ def test_demonstrations_must_be_the_runs(demos, tmp_path):
 @pytest.mark.parametrize(
     "flag, value, message",
     [
-        ("--learner.gamma", "2", "learner.gamma must be in (0, 1], got 2.0"),
+        ("--gamma", "2", "gamma must be in (0, 1], got 2.0"),
+        ("--learner.gamma", "2", "gamma must be in (0, 1], got 2.0"),  # the flag before it moved
         ("--learner.batch-size", "0", "learner.batch_size must be at least 1, got 0"),
         ("--learner.lr", "nan", "learner.lr must be a finite number above 0, got nan"),
         ("--exploration.epsilon", "1.5", "exploration.epsilon must be a probability in [0, 1]"),

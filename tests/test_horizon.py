@@ -10,7 +10,7 @@ import pytest
 
 import mv_maniskill  # noqa: F401
 from mv_maniskill import interface as itf
-from mv_maniskill.agents.learner import LearnerConfig
+from mv_maniskill.agents.config import TrainConfig
 from mv_maniskill.agents.targets import returns_to_go
 from mv_maniskill.scripted import make_policy, run_episode
 from mv_maniskill.tasks import TASKS
@@ -20,7 +20,7 @@ SEEDS = (0, 1, 2)
 
 @pytest.mark.parametrize("task", TASKS)
 def test_oracle_return_from_the_first_state(task):
-    gamma = LearnerConfig().gamma
+    gamma = TrainConfig().gamma
     assert gamma == itf.DEFAULT_GAMMA
     env = gym.make(task, obs_mode="state")
     assert env.unwrapped.step_penalty == itf.DEFAULT_STEP_PENALTY

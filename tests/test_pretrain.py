@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from mv_maniskill.agents import build_qnetwork
+from mv_maniskill.agents import ModelConfig, build_qnetwork
 from mv_maniskill.agents.encoders import make_encoder
 from mv_maniskill.agents.pretrain import (
     KEYPOINT_SCALE,
@@ -67,7 +67,12 @@ def test_rgbd_pretraining_reads_a_position_that_only_the_depth_image_shows():
     depth = [np.where(f[..., :1] > 0, 300, 1000).astype(np.uint16) for f in frames]
     black = [np.zeros_like(f) for f in frames]
     qnet = build_qnetwork(
-        "sv_rgbd", 1, 16, embed_dim=32, channels=16, state_dim=2, state_readout=True, readout_head="view_mlp"
+        ModelConfig(
+            encoder="sv_rgbd", embed_dim=32, channels=16, state_readout=True, readout_head="view_mlp"
+        ),
+        1,
+        16,
+        state_dim=2,
     )
     enc = qnet.encoder
     pt = StatePretrainer(enc.image_encoder, black, states, batch_size=32, lr=3e-3, augment_pad=2, seed=0,

@@ -16,9 +16,10 @@ import torch
 from mv_maniskill.agents.collect import Collector, QPolicy
 from mv_maniskill.agents.distributed import RayCollectors, RayUnavailable, check_address, import_ray
 from mv_maniskill.agents.run import read_checkpoint
-from mv_maniskill.agents.trainer import TrainConfig, Trainer, make_envs
+from mv_maniskill.agents.trainer import TrainConfig, Trainer
 from mv_maniskill.cli.train import main as train_main
 from mv_maniskill.data import EpisodeDir, validate_episode
+from mv_maniskill.envs import make_envs
 
 pytestmark = pytest.mark.heavy  # a local Ray cluster: not in the fast tier
 

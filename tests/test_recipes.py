@@ -17,6 +17,7 @@ import pytest
 import tyro
 
 from mv_maniskill import recipes
+from mv_maniskill.agents.config import upgrade_config_dict
 from mv_maniskill.agents.run import config_mismatch
 from mv_maniskill.agents.trainer import TrainConfig
 from mv_maniskill.cli.train import main, parse
@@ -221,7 +222,7 @@ def test_a_recipe_is_the_config_json_of_its_results_run(name):
     """Every setting a kept run's config.json holds (a run predates the settings it lacks) is the
     recipe's: a change of TrainConfig's defaults that would change a recipe shows here."""
     recipe = recipes.get(name)
-    saved = json.loads((ROOT / recipe.source / "config.json").read_text())
+    saved = upgrade_config_dict(json.loads((ROOT / recipe.source / "config.json").read_text()))
     paths = {k: saved[k] for k in ("demo_dir", "pretrain_state_dir") if saved.get(k)}
     cfg = flat(recipe.config(**{k: Path(v) for k, v in paths.items()}))
     ran = {}

@@ -25,6 +25,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from mv_maniskill.agents.collect import Collector, QPolicy
+from mv_maniskill.envs import make_envs
+
 RESTART_SEED_STRIDE = 104_729
 """Reset seeds of a restarted collector: its seed plus this times its restart count (a prime, so no
 restart repeats another collector's episodes)."""
@@ -101,9 +104,6 @@ class CollectorWorker:
     it can be tested without Ray; :func:`collector_actor` wraps it as an actor)."""
 
     def __init__(self, cfg, state_dim: int | None, seed: int, policy_seed: int, torch_threads: int = 1):
-        from mv_maniskill.agents.collect import Collector, QPolicy
-        from mv_maniskill.agents.trainer import make_envs
-
         if torch_threads > 0:
             torch.set_num_threads(torch_threads)
         self.cfg, self.seed = cfg, seed

@@ -25,18 +25,17 @@ from mv_maniskill.agents.augment import random_shift
 from mv_maniskill.agents.cem import CEMSampler
 from mv_maniskill.agents.losses import q_loss
 from mv_maniskill.agents.networks import QNetwork, State, bf16_supported, obs_to_tensors
-from mv_maniskill.agents.targets import DEFAULT_GAMMA, compute_targets
+from mv_maniskill.agents.targets import compute_targets
 from mv_maniskill.interface import ACTION_DIM
 
 
 @dataclass
 class LearnerConfig:
-    """Optimisation settings of the learner."""
+    """Optimisation settings of the learner. The discount factor is the replay's (``TrainConfig.gamma``):
+    the replay computes every stored step's discounted returns, and the learner reads them."""
 
     lr: float = 1e-3
     """Adam learning rate."""
-    gamma: float = DEFAULT_GAMMA
-    """Discount factor."""
     tau: float = 0.01
     """Polyak rate of the first target network (``target1 += tau * (online - target1)`` every update)."""
     lag_every: int = 100
@@ -91,7 +90,6 @@ class LearnerConfig:
     def __post_init__(self) -> None:
         ranges = {  # written so that NaN fails every one
             "lr": (self.lr > 0 and self.lr < float("inf"), "a finite number above 0"),
-            "gamma": (0 < self.gamma <= 1, "in (0, 1]"),
             "tau": (0 < self.tau <= 1, "in (0, 1]"),
             "lag_every": (self.lag_every >= 1, "at least 1"),
             "grad_clip": (0 <= self.grad_clip < float("inf"), "finite and at least 0 (0: no clipping)"),

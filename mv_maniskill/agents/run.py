@@ -21,16 +21,16 @@ of the synthetic task), and what the evaluation commands add (``eval_subsets.csv
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
-import types
-import typing
 import warnings
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from mv_maniskill.agents.config import TrainConfig, config_dict
+from mv_maniskill.agents.encoders import encoder_class
+from mv_maniskill.agents.networks import QEnsemble
 from mv_maniskill.cli.common import UsageError
 from mv_maniskill.data import (
     EpisodeDir,
@@ -185,37 +185,6 @@ def read_config_json(
         raise ValueError(f"{path} is not a run's config.json: it lacks {', '.join(missing)}")
     check_fields(path, c, CONFIG_FIELDS, "run's config.json")
     return c
-
-
-# -- config round trip -----------------------------------------------------------------------------
-def _from_json(tp: Any, value: Any) -> Any:
-    """``value`` (as ``json.loads`` gave it) as the annotated type ``tp``: nested dataclasses, paths,
-    tuples and optionals rebuilt; anything else as it is."""
-    if value is None:
-        return None
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return _from_json(args[0], value) if len(args) == 1 else value
-    if dataclasses.is_dataclass(tp):
-        return dataclass_from_dict(tp, value)
-    if tp is Path:
-        return Path(value)
-    if origin is tuple:
-        return tuple(value)
-    return value
-
-
-def dataclass_from_dict(cls: type, d: dict[str, Any], legacy: dict[str, Any] | None = None):
-    """An instance of the dataclass ``cls`` from ``d`` (the inverse of ``json.loads(json.dumps(asdict(obj),
-    default=str))``). A field ``d`` lacks (added after it was written) takes its value in ``legacy``
-    (the behaviour a run had before the field existed), else the default; keys of fields that no
-    longer exist are ignored."""
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls) if f.init}
-    kwargs = {k: _from_json(hints[k], v) for k, v in d.items() if k in names}
-    kwargs.update({k: v for k, v in (legacy or {}).items() if k in names and k not in d})
-    return cls(**kwargs)
 
 
 # -- logging ---------------------------------------------------------------------------------------
@@ -454,8 +423,6 @@ class RunFolder:
     def load(self):
         """``(train config, Q-network with the run's latest weights, the checkpoint's raw config dict,
         its env steps)``: how ``mv-eval`` and the scripts read a run."""
-        from mv_maniskill.agents.trainer import TrainConfig
-
         ckpt = self.load_checkpoint()
         c = ckpt["config"]
         cfg = TrainConfig.from_dict(c)
@@ -464,8 +431,6 @@ class RunFolder:
         if "encoder.readout.mean" in weights:
             state_dim = int(weights["encoder.readout.mean"].shape[0])
         elif "encoder.mlp.0.weight" in weights:
-            from mv_maniskill.agents.encoders import encoder_class
-
             state_dim = encoder_class(cfg.encoder).state_dim_of(int(weights["encoder.mlp.0.weight"].shape[1]))
         qnet = cfg.build_qnetwork(state_dim)
         try:
@@ -475,11 +440,6 @@ class RunFolder:
                 f"checkpoint weights do not match encoder {cfg.encoder}: {str(e).splitlines()[0]}"
             ) from None
         return cfg, qnet, c, int(ckpt.get("env_steps", 0))
-
-
-def config_dict(cfg) -> dict[str, Any]:
-    """A dataclass config as JSON-able dict (paths as strings, tuples as lists)."""
-    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
 
 
 def run_folder(path: str | Path) -> RunFolder:
@@ -534,8 +494,6 @@ def load_agent(path: str | Path, more: list[Path] | tuple[Path, ...] = ()):
     with ``more`` runs), a :class:`mv_maniskill.agents.networks.QEnsemble` of its members (same task
     and views required). Returns ``(first member's config, Q-network, its raw config, its env steps,
     the member folders)``."""
-    from mv_maniskill.agents.networks import QEnsemble
-
     listed = ensemble_members(path)
     if listed is not None and more:
         raise ValueError(f"{path} is already an ensemble ({ENSEMBLE_FILE}); give its members no further runs")

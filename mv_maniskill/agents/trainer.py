@@ -1,5 +1,6 @@
-"""Training in the library: the run folder, the configuration and the loop (collect, update,
-evaluate, checkpoint) behind ``mv-train``.
+"""Training in the library: the loop (collect, update, evaluate, checkpoint) behind ``mv-train``,
+on the settings of :class:`mv_maniskill.agents.config.TrainConfig` in the run folder of
+:class:`mv_maniskill.agents.run.RunFolder`.
 
     from mv_maniskill.agents.trainer import TrainConfig, Trainer
     trainer = Trainer(TrainConfig(task="MVStackLarge-v1", encoder="mv_dropout", demo_dir=Path("demos")))
@@ -19,14 +20,11 @@ one-line message.
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import shutil
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -34,497 +32,29 @@ import torch
 from tqdm import tqdm
 
 from mv_maniskill import interface
-from mv_maniskill.agents import build_qnetwork
-from mv_maniskill.agents.cem import CEMConfig, CEMSampler
-from mv_maniskill.agents.collect import Collector, ExplorationConfig, QPolicy, evaluate
-from mv_maniskill.agents.curriculum import CurriculumConfig, ReverseCurriculum
-from mv_maniskill.agents.encoders import (
-    ENCODERS,
-    PRIVILEGED_ENCODERS,
-    READOUT_HEADS,
-    SINGLE_VIEW_ENCODERS,
-    encoder_class,
+from mv_maniskill.agents.cem import CEMSampler
+from mv_maniskill.agents.collect import Collector, QPolicy, evaluate
+from mv_maniskill.agents.config import TrainConfig, upgrade_config_dict
+from mv_maniskill.agents.curriculum import ReverseCurriculum
+from mv_maniskill.agents.distributed import (
+    RayCollectors,
+    RayUnavailable,
+    check_address,
+    import_ray,
+    local_ray_kwargs,
 )
-from mv_maniskill.agents.learner import Learner, LearnerConfig, set_deterministic
-from mv_maniskill.agents.networks import ACTION_FEATURES, CHANNELS, EMBED_DIM, MERGES, TOWERS
+from mv_maniskill.agents.encoders import PRIVILEGED_ENCODERS
+from mv_maniskill.agents.learner import Learner, set_deterministic
+from mv_maniskill.agents.pretrain import paired_keypoints, paired_states, pretrain_encoder
 from mv_maniskill.agents.replay import EpisodeReplay
-from mv_maniskill.agents.run import (
-    RunFolder,
-    config_dict,
-    config_mismatch,
-    dataclass_from_dict,
-    load_run,
-    read_config_json,
-)
+from mv_maniskill.agents.run import RunFolder, config_mismatch, load_run, read_config_json
 from mv_maniskill.cli.common import UsageError
 from mv_maniskill.data import LOCK_FILE, EpisodeDir, FolderLock
-from mv_maniskill.envs import BACKENDS
+from mv_maniskill.envs import FRESH_SCENE, make_envs, max_episode_steps
 from mv_maniskill.synthetic import ENV_ID as SYNTHETIC_TASK
-from mv_maniskill.tasks import DEFAULT_RESOLUTION, check_task, is_simulated
+from mv_maniskill.synthetic import record_demos
 
-
-@dataclass
-class TrainConfig:
-    """Train a QT-Opt agent (Akinola et al.) from images and the gripper bit."""
-
-    task: str = SYNTHETIC_TASK
-    """Task id: MVSynthetic-v0 (built-in synthetic env) or a task of mv_maniskill.envs."""
-    encoder: str = "mv_dropout"
-    """Encoder name: sv_shoulder, sv_rgbd, mv_towers, mv_siamese, mv_dropout or mv_qagg; state_mlp reads
-    privileged object positions instead of images (a diagnosis of the RL recipe, never a paper result)."""
-    views: tuple[str, ...] | None = None
-    """Camera names the agent sees; default shoulder for sv_* encoders, all cameras otherwise."""
-    resolution: int | None = None
-    """Image height and width; default 16 for MVSynthetic-v0, 64 otherwise."""
-    num_envs: int = 4
-    """Parallel environments for collection (with collectors=ray: of each collector, and of the
-    learner's own envs, which then only evaluate)."""
-    collectors: Literal["local", "ray"] = "local"
-    """Who collects: local (one vector env in this process) or ray (num_collectors Ray actors, each
-    with its own vector env and a copy of the Q-network; pip install -e '.[ray]')."""
-    num_collectors: int = 2
-    """Ray collector actors (collectors=ray)."""
-    ray_address: str | None = None
-    """host:port of a running Ray cluster to join (collectors=ray); unset: a local Ray with
-    num_collectors CPUs."""
-    weights_every: int = 10
-    """Finished episodes between two pushes of the learner's weights to the Ray collectors."""
-    backend: str = "cpu"
-    """Simulation backend passed to mv_maniskill.envs.make_vec_env: cpu or gpu."""
-    device: str = "cpu"
-    """Torch device of the networks."""
-    torch_threads: int = 1
-    """Torch CPU threads (0: torch's default). One is fastest for these small networks on a shared CPU:
-    on the 2-core test machine the default of 2 threads was 20 to 50 times slower under load."""
-    embed_dim: int = EMBED_DIM
-    """Width of the tower embeddings and of the Q-network's dense layers (the head's unless head_hidden)."""
-    head_hidden: int | None = None
-    """Width of the Q-head's dense layers; None: embed_dim. The head scores every CEM sample of the
-    learner's maximisers, so its width sets most of a state agent's update cost (a 256-wide layer
-    costs four times a 128-wide one)."""
-    channels: int = CHANNELS
-    """Channels of every conv layer of a tower."""
-    tower: str = "strided"
-    """Per-view conv tower: strided (stride-2 convs to a 4x4 map, flattened) or spatial_softmax
-    (stride-2 convs to a quarter of the resolution, keypoint maps, their expected image coordinates)."""
-    layer_norm: bool = True
-    """LayerNorm in the Q-network's dense layers (RLPD)."""
-    head_merge: str = "add"
-    """How the Q-head joins state and action: add (the paper's f + g + h(a)) or concat ([f + g, a])."""
-    action_features: str = "canonical"
-    """What the Q-head reads of an action: canonical (what it does: the gripper state it leaves, the
-    displacement zeroed on terminate, so equivalent actions share one value) or raw (the six numbers)."""
-    step_penalty: float = interface.DEFAULT_STEP_PENALTY
-    """Reward paid every step, by the env and in the replay (demonstration rewards are recomputed with it)."""
-    demo_fraction: float | None = 0.5
-    """Share of every batch drawn from the demonstrations once online episodes exist (RLPD); None: uniform."""
-    total_env_steps: int = 20_000
-    """Environment transitions to collect in total (may be raised on resume)."""
-    updates_per_step: float = 1.0
-    """Gradient updates per collected transition."""
-    learning_starts: int = 256
-    """Transitions in the replay (demonstrations included) before updates start."""
-    offline_updates: int = 0
-    """Gradient updates on the demonstration replay alone before the first online step (QT-Opt's
-    offline phase); online updates then continue at updates_per_step on top of these."""
-    offline_eval_interval: int = 0
-    """Updates between greedy evaluations (and checkpoints) during the offline phase, logged as
-    ``offline/success``, ``offline/length`` and ``offline/terminated`` against updates; 0: evaluate
-    and checkpoint only at its end."""
-    seed: int = 0
-    """Seed of everything (envs, networks, replay sampling, CEM, exploration)."""
-    deterministic: bool = False
-    """Ask torch for deterministic kernels (slower)."""
-    output_dir: Path = Path("runs")
-    """Folder that receives the run folder."""
-    run_name: str | None = None
-    """Run folder name; default {task}__{encoder}__{seed}__{time}."""
-    resume: Path | None = None
-    """Run folder to resume from its last checkpoint (the other flags must match its config)."""
-    demo_dir: Path | None = None
-    """Episode folder (mv_maniskill.data format) seeding the replay; for MVSynthetic-v0 scripted demos are recorded when omitted."""
-    pretrain_state_dir: Path | None = None
-    """State-mode episode folder holding the same episodes as demo_dir (recorded with one seed): the
-    labels of pretrain_updates. Privileged labels at training time only (a deviation from the paper,
-    see mv_maniskill.agents.pretrain); the agent still acts on images and the gripper bit."""
-    pretrain_updates: int = 0
-    """Supervised steps (batch 64, Adam 1e-3) training the image encoder to regress the state of the
-    demonstration frames from their images before the offline phase; 0: none (the paper)."""
-    pretrain_report_interval: int = 2000
-    """Pretraining steps between its held-out errors in metrics.csv and a checkpoint, from which a
-    killed pretraining resumes (``--resume``) at that step, as an uninterrupted one would go on."""
-    pretrained_from: Path | None = None
-    """Run folder of an earlier run with pretrain_updates whose encoder (and state read-out) this run
-    starts from instead of pretraining again (one pretraining, several Q-learning runs): its encoder,
-    tower, views, resolution, embed_dim, channels and state_readout must be this run's. The weights
-    are those of its checkpoint (the pretrained ones where that run froze its encoder)."""
-    freeze_encoder: bool = False
-    """Keep the pretrained encoder fixed during Q-learning (only the Q-head learns; with
-    state_readout, the read-out's MLP and the Q-head)."""
-    cache_estimates: bool = False
-    """With freeze_encoder and state_readout: compute the frozen read-out's state estimate of every
-    stored frame once (demonstrations after pretraining, online episodes as they arrive) and learn
-    from those instead of running the towers twice per update. The Q-phase then sees unshifted
-    images (random shifts still augment the pretraining); acting always reads the images."""
-    pretrain_keypoints: float = 0.0
-    """Weight of per-view 2-D keypoint labels in pretraining: each view's tower also learns where
-    the state's positions lie in its own image (cameras recomputed from the episode seeds); 0: none."""
-    state_readout: bool = False
-    """The Q-network reads the images through the pretraining head's state estimate (the image
-    encoder, a linear read-out to the D numbers of the state, then state_mlp's MLP), so Q-learning
-    sees the positions the towers were trained to show. Needs pretrain_updates; images only at run time."""
-    dropout_all_views: float | None = None
-    """mv_dropout only: the share of training samples (pretraining and unfrozen Q-learning) that keep
-    all views, the smaller non-empty subsets sharing the rest uniformly; unset: the paper's uniform
-    draw over all 2^V - 1 subsets (1/7 keep all three views)."""
-    readout_head: str = "linear"
-    """The state read-out of state_readout: linear (a linear map of the views' mean embedding) or
-    view_mlp (an MLP on every view's own embedding and the view mask, a non-linear triangulation),
-    or per_view (mv_qagg's and only its: each view's own MLP estimates the state from that view alone,
-    for that view's own Q-network)."""
-    synthetic_demos: int = 300
-    """Scripted demonstrations recorded for MVSynthetic-v0 when no demo_dir is given."""
-    replay_episodes: int = 1_000
-    """Most recent online episodes kept in the replay (demonstrations are kept in addition)."""
-    eval_interval: int = 2_000
-    """Environment transitions between evaluations."""
-    eval_episodes: int = 20
-    """Greedy episodes per evaluation."""
-    checkpoint_interval: int = 2_000
-    """Environment transitions between checkpoints."""
-    learner: LearnerConfig = field(default_factory=LearnerConfig)
-    """Optimisation settings."""
-    cem: CEMConfig = field(default_factory=CEMConfig)
-    """CEM action selection settings (the TD target's maximiser, and acting's unless act_cem_samples)."""
-    act_cem_samples: int | None = 64
-    """CEM samples when acting (collection, evaluation and mv-eval's default); None: cem.num_samples.
-    With CQL's gap term on the state diagnosis, acting with 64 while the targets use 32 gave 89/100
-    against 79/100; 64 in the targets too gave 32/100 (a max over more samples biases targets up)."""
-    act_cem_iterations: int | None = None
-    """CEM iterations when acting; None: cem.iterations."""
-    act_cem_min_std: float | None = None
-    """Floor on the acting CEM's standard deviation (action units; 0.01 = 1 mm); None: cem.min_std.
-    The action CEM returns is one of its samples, so this floor, with enough iterations to reach it,
-    bounds how precisely it acts: Insertion's seat leaves 4.5 mm a side, and the default 0.05 is 5 mm.
-    From 9 steps before the end of 20 successful Insertion demonstrations, a reverse-curriculum agent
-    solved 7 acting with 64 samples x 2 iterations and 0.05, 11 with 64 x 5 and 0.005."""
-    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
-    """Exploration while collecting."""
-    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
-    """Where online episodes start: the real initial state, or (``--curriculum.reverse``) late in the
-    successful demonstrations of demo_dir, moving back as the agent succeeds (RFCL's reverse
-    curriculum; :mod:`mv_maniskill.agents.curriculum`). Evaluation always starts at the real state."""
-    progress: bool = True
-    """Show a progress bar."""
-    tensorboard: bool = True
-    """Also write the metrics as TensorBoard event files to RUN/tensorboard (``tensorboard --logdir runs``)."""
-    recipe: str | None = None
-    """The preset of mv_maniskill.recipes these settings started from (mv-train --recipe NAME;
-    mv-train --list-recipes lists them), kept in config.json so a run says where it came from; None:
-    none. A label, not a setting: a run resumes under any recipe (or none) whose settings match."""
-
-    def __post_init__(self) -> None:
-        if self.views is None:
-            self.views = ("shoulder",) if self.encoder in SINGLE_VIEW_ENCODERS else interface.CAMERAS
-        self.views = tuple(self.views)
-        if self.resolution is None:
-            self.resolution = DEFAULT_RESOLUTION.get(self.task, 64)
-
-    @property
-    def obs_mode(self) -> str:
-        if self.encoder in PRIVILEGED_ENCODERS:
-            return "state"
-        return "rgb+depth" if self.uses_depth else "rgb"
-
-    @property
-    def pretrains(self) -> bool:
-        """Whether the encoder starts pretrained (here, or in the run ``pretrained_from`` names)."""
-        return self.pretrain_updates > 0 or self.pretrained_from is not None
-
-    @property
-    def uses_depth(self) -> bool:
-        return self.encoder in ENCODERS and ENCODERS[self.encoder].uses_depth
-
-    @property
-    def q_per_view(self) -> bool:
-        """The encoder keeps one Q-network per view (``mv_qagg``)."""
-        return self.encoder in ENCODERS and ENCODERS[self.encoder].q_per_view
-
-    def validate(self) -> None:
-        """Raise ``UsageError`` naming the first bad setting."""
-        try:
-            cls = encoder_class(self.encoder)
-            interface.camera_indices(list(self.views))
-        except ValueError as e:
-            raise UsageError(str(e)) from None
-        if not cls.min_views <= len(self.views) <= cls.max_views:
-            raise UsageError(
-                f"encoder {self.encoder} takes {cls.max_views} view(s), got {len(self.views)}: {', '.join(self.views)}"
-            )
-        try:
-            check_task(self.task, simulated=False)
-        except ValueError as e:
-            raise UsageError(str(e)) from None
-        if self.encoder in PRIVILEGED_ENCODERS and not is_simulated(self.task):
-            raise UsageError(
-                f"{self.encoder} needs a simulated task with a state observation, not {self.task}"
-            )
-        if self.demo_dir is not None:
-            self.check_episodes("demo_dir", self.demo_dir)
-        if self.curriculum.reverse:
-            if self.demo_dir is None:
-                raise UsageError("curriculum.reverse starts episodes inside demonstrations: pass --demo-dir")
-            if self.collectors != "local" or self.backend != "cpu":
-                raise UsageError(
-                    "curriculum.reverse replays demonstrations in this process's CPU envs: "
-                    f"needs --collectors local and --backend cpu, got {self.collectors}, {self.backend}"
-                )
-        if self.pretrain_updates < 0:
-            raise UsageError(f"pretrain_updates must be at least 0, got {self.pretrain_updates}")
-        if self.pretrain_report_interval < 1:
-            raise UsageError(
-                f"pretrain_report_interval must be at least 1 step, got {self.pretrain_report_interval}"
-            )
-        if self.pretrain_updates > 0:
-            if self.encoder in PRIVILEGED_ENCODERS or not is_simulated(self.task):
-                raise UsageError(
-                    "pretrain_updates trains an image encoder on a simulated task's state labels"
-                )
-            if self.demo_dir is None or self.pretrain_state_dir is None:
-                raise UsageError(
-                    "pretrain_updates needs --demo-dir (images) and --pretrain-state-dir (the same episodes "
-                    "recorded with mv-collect --state and the same --seed)"
-                )
-            self.check_episodes("pretrain_state_dir", self.pretrain_state_dir, obs_mode="state")
-        if self.pretrained_from is not None:
-            if self.pretrain_updates > 0:
-                raise UsageError(
-                    "pretrain_updates and pretrained_from both give the encoder; pass one of them"
-                )
-            if not (Path(self.pretrained_from) / "checkpoint.pt").exists():
-                raise UsageError(
-                    f"pretrained_from: {self.pretrained_from} holds no checkpoint.pt; pass a run folder of mv-train"
-                )
-        if self.pretrain_keypoints < 0:
-            raise UsageError(f"pretrain_keypoints must be at least 0, got {self.pretrain_keypoints}")
-        if self.pretrain_keypoints > 0 and self.pretrain_updates == 0:
-            raise UsageError("pretrain_keypoints weighs labels of pretraining; set pretrain_updates too")
-        if self.state_readout and not self.pretrains:
-            raise UsageError(
-                "state_readout reads a pretrained estimate; set pretrain_updates (or pretrained_from) too"
-            )
-        if self.readout_head not in READOUT_HEADS:
-            raise UsageError(
-                f"unknown readout head {self.readout_head!r}; valid heads are {', '.join(READOUT_HEADS)}"
-            )
-        if self.state_readout and self.q_per_view != (self.readout_head == "per_view"):
-            raise UsageError(
-                "mv_qagg keeps one Q-network per view: its state read-out is --readout-head per_view, "
-                f"which is its alone (got --encoder {self.encoder} --readout-head {self.readout_head})"
-            )
-        if self.cache_estimates and not (self.freeze_encoder and self.state_readout):
-            raise UsageError(
-                "cache_estimates caches a frozen state read-out; set freeze_encoder and state_readout"
-            )
-        if self.freeze_encoder and not self.pretrains:
-            raise UsageError(
-                "freeze_encoder keeps a pretrained encoder fixed; set pretrain_updates (or pretrained_from) too"
-            )
-        if self.act_cem_samples is not None and self.act_cem_samples < self.cem.num_elites:
-            raise UsageError(
-                f"act_cem_samples must be at least cem.num_elites={self.cem.num_elites}, got {self.act_cem_samples}"
-            )
-        if self.act_cem_iterations is not None and not self.act_cem_iterations >= 1:
-            raise UsageError(
-                f"act_cem_iterations must be at least 1 (or unset), got {self.act_cem_iterations}"
-            )
-        if self.act_cem_min_std is not None and not 0 < self.act_cem_min_std <= 1:
-            raise UsageError(
-                f"act_cem_min_std must be in (0, 1] action units (or unset), got {self.act_cem_min_std}"
-            )
-        if self.dropout_all_views is not None:
-            if self.encoder != "mv_dropout":
-                raise UsageError(f"dropout_all_views is a setting of mv_dropout, not of {self.encoder}")
-            if not 0.0 <= self.dropout_all_views <= 1.0:
-                raise UsageError(
-                    f"dropout_all_views is a probability in [0, 1], got {self.dropout_all_views}"
-                )
-        if self.tower not in TOWERS:
-            raise UsageError(f"unknown tower {self.tower!r}; valid towers are {', '.join(TOWERS)}")
-        if self.head_merge not in MERGES:
-            raise UsageError(f"unknown head merge {self.head_merge!r}; valid merges are {', '.join(MERGES)}")
-        if self.action_features not in ACTION_FEATURES:
-            raise UsageError(
-                f"unknown action features {self.action_features!r}; valid are {', '.join(ACTION_FEATURES)}"
-            )
-        if self.backend not in BACKENDS:
-            raise UsageError(f"unknown backend {self.backend!r}; valid backends are {', '.join(BACKENDS)}")
-        if self.collectors not in ("local", "ray"):
-            raise UsageError(f"unknown collectors {self.collectors!r}; valid are local, ray")
-        for name in (
-            "num_collectors",
-            "weights_every",
-            "num_envs",
-            "total_env_steps",
-            "eval_interval",
-            "eval_episodes",
-            "checkpoint_interval",
-            "replay_episodes",
-        ):
-            if getattr(self, name) < 1:
-                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
-        for name in ("learning_starts", "embed_dim", "channels"):
-            if getattr(self, name) < 1:
-                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.head_hidden is not None and self.head_hidden < 1:
-            raise UsageError(f"head_hidden must be at least 1 (or unset: embed_dim), got {self.head_hidden}")
-        for name in ("offline_updates", "offline_eval_interval", "seed", "torch_threads", "synthetic_demos"):
-            if getattr(self, name) < 0:
-                raise UsageError(f"{name} must be at least 0, got {getattr(self, name)}")
-        # updates_per_step may be fractional (int(updates_per_step * env_steps) updates in all)
-        if not (math.isfinite(self.updates_per_step) and self.updates_per_step > 0):
-            raise UsageError(
-                f"updates_per_step must be a finite number above 0 (fractions allowed), got {self.updates_per_step}"
-            )
-        if not (math.isfinite(self.step_penalty) and 0 <= self.step_penalty < 1):
-            raise UsageError(
-                f"step_penalty must be in [0, 1) (reward paid per step), got {self.step_penalty}"
-            )
-        if self.demo_fraction is not None and not 0.0 <= self.demo_fraction <= 1.0:
-            raise UsageError(f"demo_fraction is a share of the batch in [0, 1], got {self.demo_fraction}")
-        if not math.isfinite(self.pretrain_keypoints):
-            raise UsageError(f"pretrain_keypoints must be a finite weight, got {self.pretrain_keypoints}")
-        if not 8 <= self.resolution <= 1024:
-            raise UsageError(f"resolution must be from 8 to 1024 pixels, got {self.resolution}")
-
-    def check_episodes(self, name: str, path: Path, obs_mode: str | None = None) -> None:
-        """``UsageError`` unless the episode folder ``path`` (the setting ``name``) holds episodes of
-        this run's task, cameras, resolution and observations (``obs_mode``: those it must hold,
-        default what the run reads): the difference named in one line."""
-        try:
-            folder = EpisodeDir(path)
-        except (FileNotFoundError, ValueError) as e:
-            raise UsageError(f"{name}: {e}; make one with mv-collect") from None
-        meta = folder.meta
-        where = f"{name}: {path}"
-        if meta.get("task") != self.task:
-            raise UsageError(
-                f"{where} holds episodes of {meta.get('task')!r}; this run's task is {self.task}"
-            )
-        if not len(folder):
-            raise UsageError(f"{where} holds no episode; fill it with mv-collect")
-        mode = meta.get("obs_mode")
-        if obs_mode is not None:  # labels: that mode exactly
-            if mode != obs_mode:
-                raise UsageError(
-                    f"{where} holds {mode!r} episodes, {obs_mode!r} ones are needed (mv-collect --state)"
-                )
-            return
-        if self.obs_mode == "state" or mode == "state":
-            if mode != self.obs_mode:
-                raise UsageError(
-                    f"{where} holds {mode!r} episodes; encoder {self.encoder} reads {self.obs_mode!r} ones"
-                )
-            return
-        if self.uses_depth and mode != "rgb+depth":
-            raise UsageError(
-                f"{where} holds {mode!r} episodes; {self.encoder} reads depth, so its "
-                "demonstrations need it too (mv-collect without --no-depth)"
-            )
-        cameras = meta.get("cameras", list(interface.CAMERAS))
-        missing = [v for v in self.views if v not in cameras]
-        if missing:
-            raise UsageError(
-                f"{where} holds the cameras {', '.join(cameras)}, not this run's view(s) {', '.join(missing)}"
-            )
-        if meta.get("resolution", self.resolution) != self.resolution:
-            raise UsageError(
-                f"{where} holds {meta['resolution']} px images; this run's resolution is {self.resolution}"
-            )
-
-    def act_cem(self) -> CEMSampler:
-        """The maximiser the agent acts with: ``cem`` with ``act_cem_samples``, ``act_cem_iterations``
-        and ``act_cem_min_std`` where they are set."""
-        act = {
-            "num_samples": self.act_cem_samples,
-            "iterations": self.act_cem_iterations,
-            "min_std": self.act_cem_min_std,
-        }
-        return CEMSampler(dataclasses.replace(self.cem, **{k: v for k, v in act.items() if v is not None}))
-
-    def build_qnetwork(self, state_dim: int | None = None):
-        """The Q-network this configuration describes (``state_dim`` for ``state_mlp`` and for
-        ``state_readout``), on ``device``."""
-        return build_qnetwork(
-            self.encoder,
-            len(self.views),
-            self.resolution,
-            self.embed_dim,
-            self.channels,
-            self.layer_norm,
-            state_dim,
-            self.head_merge,
-            self.action_features,
-            self.tower,
-            self.state_readout,
-            self.readout_head,
-            self.dropout_all_views,
-            head_hidden=self.head_hidden,
-        ).to(self.device)
-
-    def to_dict(self) -> dict[str, Any]:
-        return config_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        """The config ``to_dict`` wrote (``config.json``, a checkpoint's ``config``), field for field;
-        settings a run predates take :data:`LEGACY_SETTINGS`, else their default."""
-        return dataclass_from_dict(cls, d, LEGACY_SETTINGS)
-
-
-LEGACY_SETTINGS: dict[str, Any] = {
-    "act_cem_samples": None,  # runs from before it act with their cem
-    "layer_norm": False,  # runs from before LayerNorm existed have none
-    "action_features": "raw",  # runs from before canonical features
-}
-"""What runs written before a setting existed did, where that is not the setting's default now."""
-
-
-# -- environments ----------------------------------------------------------------------------------
-def make_envs(cfg: TrainConfig, num_envs: int, **env_kwargs: Any):
-    """The vector env of ``cfg.task`` rendering only the agent's views, at its resolution and obs mode
-    (``env_kwargs``: further task settings, e.g. ``camera_noise`` and ``bin_noise`` for a drift test)."""
-    from mv_maniskill.envs import make_vec_env
-
-    try:
-        return make_vec_env(
-            cfg.task,
-            num_envs,
-            backend=cfg.backend,
-            obs_mode=cfg.obs_mode,
-            resolution=cfg.resolution,
-            cameras=cfg.views,
-            step_penalty=cfg.step_penalty,
-            **env_kwargs,
-        )
-    except (ValueError, KeyError) as e:
-        raise UsageError(f"cannot make task {cfg.task!r}: {e}") from None
-    except Exception as e:
-        if type(e).__module__.startswith("gymnasium"):
-            raise UsageError(f"cannot make task {cfg.task!r}: {e}") from None
-        raise
-
-
-def max_episode_steps(envs) -> int:
-    """The envs' time limit, for the replay's memory estimate (100 when unknown)."""
-    for get in (lambda: envs.get_attr("max_episode_steps")[0], lambda: envs.spec.max_episode_steps):
-        try:
-            v = get()
-            if isinstance(v, int | np.integer) and v > 0:
-                return int(v)
-        except Exception:
-            pass
-    return 100
+__all__ = ["TrainConfig", "Trainer"]
 
 
 # -- training --------------------------------------------------------------------------------------
@@ -535,13 +65,6 @@ class Trainer:
         cfg.validate()
         self.cfg = cfg
         if cfg.collectors == "ray":  # before any env or demonstration is made
-            from mv_maniskill.agents.distributed import (
-                RayUnavailable,
-                check_address,
-                import_ray,
-                local_ray_kwargs,
-            )
-
             try:
                 import_ray()
                 if cfg.ray_address is not None:
@@ -570,7 +93,7 @@ class Trainer:
                         "it can be evaluated, or trained from with --pretrained-from, not resumed"
                     )
                 defaults = TrainConfig(task=cfg.task, encoder=cfg.encoder).to_dict()
-                self.folder.check_resumable(cfg.to_dict(), ckpt["config"], defaults)
+                self.folder.check_resumable(cfg.to_dict(), upgrade_config_dict(ckpt["config"]), defaults)
             except BaseException:
                 self.lock.release()
                 raise
@@ -599,7 +122,7 @@ class Trainer:
         if self.folder.has_checkpoint():
             raise UsageError(f"{root} already holds a run; resume it with --resume {root}")
         try:
-            saved = read_config_json(self.folder.config_path)
+            saved = upgrade_config_dict(read_config_json(self.folder.config_path))
             defaults = TrainConfig(task=cfg.task, encoder=cfg.encoder).to_dict()
             diff = config_mismatch(saved, cfg.to_dict(), defaults)
             why = f"its config.json differs: {'; '.join(diff)}" if diff else ""
@@ -618,8 +141,6 @@ class Trainer:
             torch.set_num_threads(cfg.torch_threads)
         if cfg.curriculum.reverse:  # the collector resets each env itself, in a fresh scene as mv-collect
             # records (a reused scene carries contact state over, and the replayed prefix would drift)
-            from mv_maniskill.envs import FRESH_SCENE
-
             self.envs = make_envs(
                 cfg, cfg.num_envs, autoreset_mode=gym.vector.AutoresetMode.DISABLED, **FRESH_SCENE
             )
@@ -648,7 +169,7 @@ class Trainer:
             max_episode_steps(self.envs),
             cfg.uses_depth,
             seed=cfg.seed,
-            gamma=cfg.learner.gamma,
+            gamma=cfg.gamma,
             n_step=cfg.learner.n_step,
             step_penalty=cfg.step_penalty,
             demo_fraction=cfg.demo_fraction,
@@ -679,8 +200,6 @@ class Trainer:
         else:
             self.discard_after(0, -1, -1)
         if cfg.collectors == "ray":
-            from mv_maniskill.agents.distributed import RayCollectors, RayUnavailable
-
             try:
                 self.collector = RayCollectors(
                     cfg,
@@ -802,8 +321,6 @@ class Trainer:
             except (FileNotFoundError, ValueError) as e:
                 raise UsageError(f"demo_dir: {e}") from None
         elif cfg.task == SYNTHETIC_TASK and cfg.synthetic_demos > 0:
-            from mv_maniskill.synthetic import record_demos
-
             demos = record_demos(
                 self.folder.demos_path, cfg.synthetic_demos, cfg.seed, cfg.resolution, cfg.obs_mode
             )
@@ -899,8 +416,6 @@ class Trainer:
 
     def pretrain(self) -> None:
         """State-supervised pretraining of the encoder on the demonstrations (see TrainConfig)."""
-        from mv_maniskill.agents.pretrain import paired_keypoints, paired_states, pretrain_encoder
-
         cfg = self.cfg
         resume = self.pretrain_state
         # a resumed pretraining counts the seconds it had taken before its checkpoint
@@ -964,8 +479,6 @@ class Trainer:
 
     def offline_phase(self) -> None:
         """Updates on the demonstrations alone (resumable: it runs up to ``offline_updates`` in total)."""
-        from tqdm import tqdm
-
         cfg = self.cfg
         t0 = time.time()
         metrics: dict[str, float] = {}
@@ -992,8 +505,6 @@ class Trainer:
 
     def run(self) -> dict[str, float]:
         """Train until ``total_env_steps``; returns the last evaluation's metrics."""
-        from tqdm import tqdm
-
         cfg = self.cfg
         start, t_up = time.time(), 0.0
         self.started = start

@@ -199,8 +199,8 @@ def _run(cfg: EvalConfig, out: Path, tcfg, qnet, env_steps: int, members: list[P
     """:func:`run` as the one writer of ``out``."""
     from mv_maniskill.agents.collect import QPolicy, evaluate
     from mv_maniskill.agents.encoders import PRIVILEGED_ENCODERS
-    from mv_maniskill.agents.trainer import make_envs
     from mv_maniskill.data import atomic_write_csv
+    from mv_maniskill.envs import make_envs
     from mv_maniskill.tasks import is_simulated
 
     digest = "+".join(run_folder(m).checkpoint_digest() for m in members)

@@ -33,6 +33,20 @@ DESCRIPTION = (
 )
 
 
+RENAMED_FLAGS = {"--learner.gamma": "--gamma"}
+"""Flags of settings that have moved (see :data:`mv_maniskill.agents.config.MOVED_SETTINGS`), and
+their names now: a command line written before the move means the same."""
+
+
+def renamed(argv: list[str]) -> list[str]:
+    """``argv`` with the flags of :data:`RENAMED_FLAGS` (also as ``--flag=value``) under their new names."""
+    out = []
+    for arg in argv:
+        name, eq, value = arg.partition("=")
+        out.append(RENAMED_FLAGS.get(name, name) + eq + value)
+    return out
+
+
 def split_recipe(argv: list[str]) -> tuple[str | None, bool, list[str]]:
     """``(the name after --recipe, whether --list-recipes was given, the other arguments)``;
     ``UsageError`` for a ``--recipe`` without a name or given twice."""
@@ -57,7 +71,7 @@ def split_recipe(argv: list[str]) -> tuple[str | None, bool, list[str]]:
 def parse(argv: list[str]) -> TrainConfig:
     """The TrainConfig of an mv-train command line (``--recipe`` resolved, nothing validated or
     read from disk); tyro's own errors and ``--help`` exit as tyro does."""
-    name, _, rest = split_recipe(argv)
+    name, _, rest = split_recipe(renamed(argv))
     if name is None:
         return tyro.cli(TrainConfig, args=rest, description=DESCRIPTION)
     recipe = recipes.get(name)

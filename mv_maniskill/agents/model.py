@@ -1,0 +1,134 @@
+"""What Q-network to build: :class:`ModelConfig`, its one set of defaults and checks, and
+:func:`build_qnetwork`, which builds the network a ``ModelConfig`` describes.
+
+    model = ModelConfig(encoder="mv_dropout", embed_dim=16, channels=8)
+    qnet = build_qnetwork(model, num_views=3, resolution=16)
+
+The number of views and the resolution are the observation's, shared with the envs and the replay,
+so they are arguments rather than settings of the model. ``mv-train``'s settings of the same names
+(:class:`mv_maniskill.agents.config.TrainConfig`) take their defaults from here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from mv_maniskill.agents.encoders import (
+    ENCODERS,
+    READOUT_HEADS,
+    SensorDropoutEncoder,
+    StateReadoutEncoder,
+    encoder_class,
+    make_encoder,
+)
+from mv_maniskill.agents.networks import ACTION_FEATURES, CHANNELS, EMBED_DIM, MERGES, TOWERS, QNetwork
+from mv_maniskill.cli.common import UsageError
+
+
+@dataclass
+class ModelConfig:
+    """The Q-network ``Q(f(images), g(gripper), h(action))``: its encoder ``f`` and its head.
+    Checked when made: a bad setting is a one-line ``UsageError`` (a ``ValueError``)."""
+
+    encoder: str = "mv_dropout"
+    """Encoder name, a key of :data:`mv_maniskill.agents.encoders.ENCODERS`."""
+    embed_dim: int = EMBED_DIM
+    """Width of the tower embeddings and of the head's dense layers (unless ``head_hidden``)."""
+    head_hidden: int | None = None
+    """Width of the Q-head's dense layers; None: ``embed_dim``."""
+    channels: int = CHANNELS
+    """Channels of every conv layer of a tower."""
+    tower: str = "strided"
+    """Per-view conv tower, a key of :data:`mv_maniskill.agents.networks.TOWERS`."""
+    layer_norm: bool = True
+    """LayerNorm in the head's dense layers (RLPD)."""
+    head_merge: str = "add"
+    """How the head joins state and action: add (``f + g + h(a)``) or concat (``[f + g, a]``)."""
+    action_features: str = "canonical"
+    """What the head reads of an action: canonical (what it does) or raw (the six numbers)."""
+    state_readout: bool = False
+    """Read the images through a state estimate (:class:`mv_maniskill.agents.encoders.StateReadoutEncoder`)."""
+    readout_head: str = "linear"
+    """The state read-out of ``state_readout``, a key of :data:`mv_maniskill.agents.encoders.READOUT_HEADS`."""
+    dropout_all_views: float | None = None
+    """mv_dropout only: the share of training samples that keep all views; None: the paper's
+    uniform draw over the non-empty view subsets."""
+
+    def __post_init__(self) -> None:
+        try:
+            cls = encoder_class(self.encoder)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+        if self.readout_head not in READOUT_HEADS:
+            raise UsageError(
+                f"unknown readout head {self.readout_head!r}; valid heads are {', '.join(READOUT_HEADS)}"
+            )
+        if self.state_readout and cls.q_per_view != (self.readout_head == "per_view"):
+            raise UsageError(
+                "mv_qagg keeps one Q-network per view: its state read-out is --readout-head per_view, "
+                f"which is its alone (got --encoder {self.encoder} --readout-head {self.readout_head})"
+            )
+        if self.dropout_all_views is not None:
+            if not issubclass(cls, SensorDropoutEncoder):
+                raise UsageError(f"dropout_all_views is a setting of mv_dropout, not of {self.encoder}")
+            if not 0.0 <= self.dropout_all_views <= 1.0:
+                raise UsageError(
+                    f"dropout_all_views is a probability in [0, 1], got {self.dropout_all_views}"
+                )
+        if self.tower not in TOWERS:
+            raise UsageError(f"unknown tower {self.tower!r}; valid towers are {', '.join(TOWERS)}")
+        if self.head_merge not in MERGES:
+            raise UsageError(f"unknown head merge {self.head_merge!r}; valid merges are {', '.join(MERGES)}")
+        if self.action_features not in ACTION_FEATURES:
+            raise UsageError(
+                f"unknown action features {self.action_features!r}; valid are {', '.join(ACTION_FEATURES)}"
+            )
+        for name in ("embed_dim", "channels"):
+            if getattr(self, name) < 1:
+                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.head_hidden is not None and self.head_hidden < 1:
+            raise UsageError(f"head_hidden must be at least 1 (or unset: embed_dim), got {self.head_hidden}")
+
+    @property
+    def uses_depth(self) -> bool:
+        return ENCODERS[self.encoder].uses_depth
+
+
+def build_qnetwork(
+    model: ModelConfig, num_views: int, resolution: int, state_dim: int | None = None
+) -> QNetwork:
+    """The Q-network ``model`` describes, for ``num_views`` views of ``resolution`` pixels.
+    ``state_dim``: the size of ``state_mlp``'s state observation, or with ``state_readout`` the size
+    of the state its image encoder is read through."""
+    m = model
+    if m.state_readout:
+        if state_dim is None:
+            raise ValueError("a state read-out needs the size of the task's state (state_dim)")
+        image = make_encoder(
+            m.encoder,
+            num_views,
+            resolution,
+            m.embed_dim,
+            m.channels,
+            tower=m.tower,
+            dropout_all_views=m.dropout_all_views,
+        )
+        enc = StateReadoutEncoder(image, state_dim, m.readout_head)
+    else:
+        enc = make_encoder(
+            m.encoder,
+            num_views,
+            resolution,
+            m.embed_dim,
+            m.channels,
+            state_dim=state_dim,
+            tower=m.tower,
+            dropout_all_views=m.dropout_all_views,
+        )
+    return QNetwork(
+        enc,
+        hidden=m.head_hidden or m.embed_dim,
+        layer_norm=m.layer_norm,
+        merge=m.head_merge,
+        action_features=m.action_features,
+    )
