@@ -85,6 +85,17 @@ def local_ray_kwargs(num_cpus: int | None, environ: dict[str, str] | None = None
     return dict(num_cpus=num_cpus, log_to_driver=False, include_dashboard=False)
 
 
+def check_ray(address: str | None, num_collectors: int) -> None:
+    """:class:`RayUnavailable` unless a run can collect on Ray: Ray is installed, and something
+    answers at ``address``, or (without one) a local Ray of ``num_collectors`` CPUs would start with
+    authentication (:func:`local_ray_kwargs`). What ``mv-train`` checks before it makes anything."""
+    import_ray()
+    if address is not None:
+        check_address(address)
+    else:
+        local_ray_kwargs(num_collectors)
+
+
 def init_ray(address: str | None, num_cpus: int | None = None) -> Any:
     """Join the cluster at ``address``, or start a local Ray (``num_cpus`` CPUs, with
     :func:`local_ray_kwargs`) where it is None."""

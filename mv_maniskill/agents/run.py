@@ -3,7 +3,8 @@
     run = RunFolder("runs/my_run")
     run.write_config(cfg)          # config.json (TrainConfig.from_dict reads it back, field for field)
     run.save_checkpoint(state)     # checkpoint.pt, atomically: tensors and plain data only
-    run.check_resumable(cfg)       # one-line UsageError naming every setting that differs
+    run.check_new(cfg)             # UsageError unless the folder is new (or this run's unstarted start)
+    ckpt = run.resume_checkpoint(cfg)   # one-line UsageError naming every setting that differs
     log = run.metrics()            # metrics.csv (long format) and TensorBoard events
     run.plot(log)                  # learning_curve.png
     run.discard_after(...)         # what a killed run wrote after its last checkpoint
@@ -28,11 +29,12 @@ from typing import Any
 
 import torch
 
-from mv_maniskill.agents.config import TrainConfig, config_dict
+from mv_maniskill.agents.config import TrainConfig, config_dict, upgrade_config_dict
 from mv_maniskill.agents.encoders import encoder_class
 from mv_maniskill.agents.networks import QEnsemble
 from mv_maniskill.cli.common import UsageError
 from mv_maniskill.data import (
+    LOCK_FILE,
     EpisodeDir,
     atomic_write_bytes,
     atomic_write_csv,
@@ -396,6 +398,43 @@ class RunFolder:
         if diff:
             raise UsageError(f"config does not match the checkpoint in {self.root}: {'; '.join(diff)}")
 
+    def resume_checkpoint(self, cfg: TrainConfig) -> dict[str, Any]:
+        """The checkpoint the run ``cfg`` describes resumes from; ``UsageError`` when it cannot be
+        read, holds the weights only (an exported run), or was written with other settings
+        (:meth:`check_resumable`, on its config as :func:`upgrade_config_dict` reads it)."""
+        try:
+            ckpt = self.load_checkpoint()
+        except ValueError as e:
+            raise UsageError(f"resume: {e}") from None
+        missing = [k for k in ("replay", "learner", "episodes_written", "env_steps") if k not in ckpt]
+        if missing or not all(k in ckpt["learner"] for k in ("target1", "optimizer", "updates")):
+            raise UsageError(
+                f"resume: {self.checkpoint_path} holds the weights only (an exported run); "
+                "it can be evaluated, or trained from with --pretrained-from, not resumed"
+            )
+        self.check_resumable(cfg.to_dict(), upgrade_config_dict(ckpt["config"]), _defaults(cfg))
+        return ckpt
+
+    def check_new(self, cfg: TrainConfig) -> None:
+        """``UsageError`` unless this folder, for the new run ``cfg``, is missing, empty, or this
+        run's own start that was killed before its first checkpoint (its config.json that of
+        ``cfg``): no other folder is written to."""
+        root = self.root
+        if not root.exists() or not any(p.name != LOCK_FILE for p in root.iterdir()):
+            return
+        if self.has_checkpoint():
+            raise UsageError(f"{root} already holds a run; resume it with --resume {root}")
+        try:
+            saved = upgrade_config_dict(read_config_json(self.config_path))
+            diff = config_mismatch(saved, cfg.to_dict(), _defaults(cfg))
+            why = f"its config.json differs: {'; '.join(diff)}" if diff else ""
+        except (FileNotFoundError, ValueError) as e:
+            why = str(e)
+        if why:
+            raise UsageError(
+                f"{root} exists and is not this run's folder ({why}); pass another --run-name or --output-dir"
+            )
+
     def metrics(self, tensorboard: bool = True) -> MetricsLog:
         return MetricsLog(self.metrics_path, self.tensorboard_path if tensorboard else None)
 
@@ -440,6 +479,12 @@ class RunFolder:
                 f"checkpoint weights do not match encoder {cfg.encoder}: {str(e).splitlines()[0]}"
             ) from None
         return cfg, qnet, c, int(ckpt.get("env_steps", 0))
+
+
+def _defaults(cfg: TrainConfig) -> dict[str, Any]:
+    """The settings a run of ``cfg``'s task and encoder has where it gives none: what a setting a
+    saved config predates is compared with (:func:`config_mismatch`)."""
+    return TrainConfig(task=cfg.task, encoder=cfg.encoder).to_dict()
 
 
 def run_folder(path: str | Path) -> RunFolder:

@@ -27,29 +27,22 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 import torch
 from tqdm import tqdm
 
 from mv_maniskill import interface
+from mv_maniskill.agents import phases
 from mv_maniskill.agents.cem import CEMSampler
 from mv_maniskill.agents.collect import Collector, QPolicy, evaluate
-from mv_maniskill.agents.config import TrainConfig, upgrade_config_dict
+from mv_maniskill.agents.config import TrainConfig
 from mv_maniskill.agents.curriculum import ReverseCurriculum
-from mv_maniskill.agents.distributed import (
-    RayCollectors,
-    RayUnavailable,
-    check_address,
-    import_ray,
-    local_ray_kwargs,
-)
+from mv_maniskill.agents.distributed import RayCollectors, RayUnavailable, check_ray
 from mv_maniskill.agents.encoders import PRIVILEGED_ENCODERS
 from mv_maniskill.agents.learner import Learner, set_deterministic
-from mv_maniskill.agents.pretrain import paired_keypoints, paired_states, pretrain_encoder
 from mv_maniskill.agents.replay import EpisodeReplay
-from mv_maniskill.agents.run import RunFolder, config_mismatch, load_run, read_config_json
+from mv_maniskill.agents.run import RunFolder
 from mv_maniskill.cli.common import UsageError
-from mv_maniskill.data import LOCK_FILE, EpisodeDir, FolderLock
+from mv_maniskill.data import EpisodeDir, FolderLock
 from mv_maniskill.envs import FRESH_SCENE, make_envs, max_episode_steps
 from mv_maniskill.synthetic import ENV_ID as SYNTHETIC_TASK
 from mv_maniskill.synthetic import record_demos
@@ -59,18 +52,15 @@ __all__ = ["TrainConfig", "Trainer"]
 
 # -- training --------------------------------------------------------------------------------------
 class Trainer:
-    """The training loop of one run folder: collect, update, evaluate, checkpoint."""
+    """One run folder's training: builds (or restores from its checkpoint) the envs, Q-network,
+    learner, replay and collector, and runs the phases of :mod:`mv_maniskill.agents.phases` on them."""
 
     def __init__(self, cfg: TrainConfig):
         cfg.validate()
         self.cfg = cfg
         if cfg.collectors == "ray":  # before any env or demonstration is made
             try:
-                import_ray()
-                if cfg.ray_address is not None:
-                    check_address(cfg.ray_address)
-                else:
-                    local_ray_kwargs(cfg.num_collectors)  # refuses a local Ray without authentication
+                check_ray(cfg.ray_address, cfg.num_collectors)
             except RayUnavailable as e:
                 raise UsageError(str(e)) from None
         self.created = False  # whether this start made the run folder (removed if it fails)
@@ -82,56 +72,24 @@ class Trainer:
                 )
             self.lock = FolderLock(self.folder.root)  # before anything of the folder is read
             try:
-                try:
-                    ckpt = self.folder.load_checkpoint()
-                except ValueError as e:
-                    raise UsageError(f"resume: {e}") from None
-                missing = [k for k in ("replay", "learner", "episodes_written", "env_steps") if k not in ckpt]
-                if missing or not all(k in ckpt["learner"] for k in ("target1", "optimizer", "updates")):
-                    raise UsageError(
-                        f"resume: {self.folder.checkpoint_path} holds the weights only (an exported run); "
-                        "it can be evaluated, or trained from with --pretrained-from, not resumed"
-                    )
-                defaults = TrainConfig(task=cfg.task, encoder=cfg.encoder).to_dict()
-                self.folder.check_resumable(cfg.to_dict(), upgrade_config_dict(ckpt["config"]), defaults)
+                ckpt = self.folder.resume_checkpoint(cfg)
             except BaseException:
                 self.lock.release()
                 raise
         else:
             name = cfg.run_name or f"{cfg.task}__{cfg.encoder}__{cfg.seed}__{time.strftime('%Y%m%d-%H%M%S')}"
             self.folder = RunFolder(Path(cfg.output_dir) / name)
-            self.check_new_folder()  # before the lock, which adds its file to the folder
+            self.folder.check_new(cfg)  # before the lock, which adds its file to the folder
             self.created = not self.folder.root.exists()
             self.lock = FolderLock(self.folder.root)
             ckpt = None
         try:
             if ckpt is None:
-                self.check_new_folder()  # again, as its one writer
+                self.folder.check_new(cfg)  # again, as its one writer
             self._start(ckpt)
         except BaseException:
             self.close(discard=True)
             raise
-
-    def check_new_folder(self) -> None:
-        """``UsageError`` unless the new run's folder is missing, empty, or this run's own start that
-        was killed before its first checkpoint (its config.json that of this run): no other folder
-        is written to."""
-        root, cfg = self.folder.root, self.cfg
-        if not root.exists() or not any(p.name != LOCK_FILE for p in root.iterdir()):
-            return
-        if self.folder.has_checkpoint():
-            raise UsageError(f"{root} already holds a run; resume it with --resume {root}")
-        try:
-            saved = upgrade_config_dict(read_config_json(self.folder.config_path))
-            defaults = TrainConfig(task=cfg.task, encoder=cfg.encoder).to_dict()
-            diff = config_mismatch(saved, cfg.to_dict(), defaults)
-            why = f"its config.json differs: {'; '.join(diff)}" if diff else ""
-        except (FileNotFoundError, ValueError) as e:
-            why = str(e)
-        if why:
-            raise UsageError(
-                f"{root} exists and is not this run's folder ({why}); pass another --run-name or --output-dir"
-            )
 
     def _start(self, ckpt: dict[str, Any] | None) -> None:
         """Everything of ``__init__`` after the run folder is locked (undone by it if this fails)."""
@@ -254,50 +212,6 @@ class Trainer:
         except (FileNotFoundError, IndexError, KeyError, ValueError) as e:
             raise UsageError(f"pretrain_state_dir: no state episode to size the read-out ({e})") from None
 
-    def pretrained_source(self):
-        """The Q-network of the run ``pretrained_from`` names, checked against this run's encoder."""
-        if self._source is None:
-            cfg, path = self.cfg, Path(self.cfg.pretrained_from)
-            try:
-                src, qnet, raw, _ = load_run(path)
-            except (FileNotFoundError, ValueError) as e:
-                raise UsageError(f"pretrained_from: {e}") from None
-            if not raw.get("pretrain_updates", 0) and not raw.get("pretrained_from"):
-                raise UsageError(f"pretrained_from: {path} was not pretrained (its pretrain_updates is 0)")
-            fields = (
-                "encoder",
-                "tower",
-                "views",
-                "resolution",
-                "embed_dim",
-                "channels",
-                "state_readout",
-                "readout_head",
-            )
-            diff = [
-                f"{k} ({getattr(src, k)!r} there, {getattr(cfg, k)!r} here)"
-                for k in fields
-                if getattr(src, k) != getattr(cfg, k)
-            ]
-            if diff:
-                raise UsageError(f"pretrained_from: {path} has another encoder: {'; '.join(diff)}")
-            self._source = qnet
-        return self._source
-
-    def load_pretrained(self) -> None:
-        """Start from the encoder (and read-out) of the run ``pretrained_from`` names."""
-        t0 = time.time()
-        src = self.pretrained_source().encoder
-        parts = src.pretrained_parts() if hasattr(src, "pretrained_parts") else [src]
-        for mine, theirs in zip(self.pretrained_parts(), parts, strict=True):
-            mine.load_state_dict(theirs.state_dict())
-        self.learner.sync_targets()
-        if self.cfg.freeze_encoder:
-            self.freeze()
-        self.pretrained = True
-        self.log.log(self.env_steps, self.learner.updates, {"time/pretrain_s": time.time() - t0})
-        self.checkpoint()
-
     def freeze(self) -> None:
         """Fix the pretrained parts for Q-learning, and with cache_estimates replace the replay's
         images by the frozen read-out's estimates."""
@@ -414,151 +328,23 @@ class Trainer:
             shutil.rmtree(self.folder.root, ignore_errors=True)
         self.lock.release()
 
-    def pretrain(self) -> None:
-        """State-supervised pretraining of the encoder on the demonstrations (see TrainConfig)."""
-        cfg = self.cfg
-        resume = self.pretrain_state
-        # a resumed pretraining counts the seconds it had taken before its checkpoint
-        t0 = time.time() - (resume["seconds"] if resume is not None else 0.0)
-        try:
-            images = EpisodeDir(cfg.demo_dir)
-            states = paired_states(images, EpisodeDir(cfg.pretrain_state_dir))
-            # the replay holds only the run's views, in the run's order: so do the labels
-            keypoints = paired_keypoints(images, states, cfg.views) if cfg.pretrain_keypoints > 0 else None
-        except (FileNotFoundError, ValueError) as e:
-            raise UsageError(f"pretrain_state_dir: {e}") from None
-        readout = cfg.state_readout
-
-        def report(result, seconds: float | None = None) -> None:
-            metrics = {
-                "pretrain/steps": float(result.steps),
-                "pretrain/heldout_rmse_m": result.heldout_rmse,
-                "pretrain/train_rmse_m": result.train_rmse,
-                "pretrain/heldout_median_m": result.heldout_median,
-            }
-            if result.heldout_keypoint_px is not None:
-                metrics["pretrain/heldout_keypoint_px"] = result.heldout_keypoint_px
-            if seconds is not None:
-                metrics["time/pretrain_s"] = seconds
-            self.log.log(self.env_steps, self.learner.updates, metrics)
-
-        def checkpoint(result, state: dict[str, Any]) -> None:
-            self.pretrain_state = {**state, "seconds": time.time() - t0}
-            self.checkpoint()
-            report(result)
-
-        if resume is not None:
-            tqdm.write(f"[mv-train] pretraining resumes at step {resume['steps']}", file=sys.stderr)
-        try:
-            result = pretrain_encoder(
-                self.qnet.encoder.image_encoder if readout else self.qnet.encoder,
-                [ep["rgb"] for ep in self.replay.demos],
-                states,
-                cfg.pretrain_updates,
-                depth=[ep["depth"] for ep in self.replay.demos] if cfg.uses_depth else None,
-                augment_pad=cfg.learner.augment_pad,
-                precision=self.learner.precision,
-                seed=cfg.seed,
-                progress=cfg.progress,
-                keypoints=keypoints,
-                keypoint_weight=cfg.pretrain_keypoints,
-                head=self.qnet.encoder.readout if readout else None,
-                report_every=cfg.pretrain_report_interval,
-                on_report=checkpoint,
-                resume=resume,
-            )
-        except ValueError as e:  # demonstrations, or a saved pretraining, that do not fit this run
-            raise UsageError(f"pretraining: {e}") from None
-        self.pretrain_state = None
-        self.learner.sync_targets()
-        if cfg.freeze_encoder:
-            self.freeze()
-        self.pretrained = True
-        report(result, time.time() - t0)
-        self.checkpoint()
-
-    def offline_phase(self) -> None:
-        """Updates on the demonstrations alone (resumable: it runs up to ``offline_updates`` in total)."""
-        cfg = self.cfg
-        t0 = time.time()
-        metrics: dict[str, float] = {}
-        every = cfg.offline_eval_interval
-        for _ in tqdm(
-            range(cfg.offline_updates - self.learner.updates),
-            desc="offline updates",
-            disable=not cfg.progress,
-        ):
-            metrics = self.learner.update(self.replay.sample(cfg.learner.batch_size))
-            if every and self.learner.updates % every == 0 and self.learner.updates < cfg.offline_updates:
-                ev = self.evaluate()
-                row = {**metrics, **{k.replace("eval/", "offline/"): v for k, v in ev.items()}}
-                row["time/offline_s"] = time.time() - t0
-                self.log.log(self.env_steps, self.learner.updates, row)
-                self.folder.plot(self.log)
-                self.checkpoint()
-        metrics["time/offline_s"] = time.time() - t0
-        # what the demonstrations alone taught: the curve's first point, at env step 0
-        metrics.update(self.evaluate())
-        metrics["time/total_s"] = self.wall_before + time.time() - self.started
-        self.log.log(self.env_steps, self.learner.updates, metrics)
-        self.checkpoint()
+    def pretrained_source(self) -> torch.nn.Module:
+        """The Q-network of the run ``pretrained_from`` names (:func:`phases.pretrained_source`),
+        read once: it sizes this run's read-out and then gives it its encoder."""
+        if self._source is None:
+            self._source = phases.pretrained_source(self.cfg)
+        return self._source
 
     def run(self) -> dict[str, float]:
-        """Train until ``total_env_steps``; returns the last evaluation's metrics."""
+        """Train until ``total_env_steps`` (:mod:`mv_maniskill.agents.phases`: the encoder's start,
+        the offline phase, the online phase, each skipped where the checkpoint has it done);
+        returns the last evaluation's metrics."""
         cfg = self.cfg
-        start, t_up = time.time(), 0.0
-        self.started = start
-        next_eval = (self.env_steps // cfg.eval_interval + 1) * cfg.eval_interval
-        next_ckpt = (self.env_steps // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
-        last: dict[str, float] = {}
-        bar = tqdm(
-            total=cfg.total_env_steps, initial=self.env_steps, disable=not cfg.progress, dynamic_ncols=True
-        )
+        self.started = time.time()
         if cfg.pretrained_from is not None and not self.pretrained:
-            self.load_pretrained()
+            phases.load_pretrained(self)
         elif cfg.pretrain_updates > 0 and not self.pretrained:
-            self.pretrain()
+            phases.pretrain(self)
         if self.learner.updates < cfg.offline_updates:
-            self.offline_phase()
-        while self.env_steps < cfg.total_env_steps:
-            for _, ep in self.collector.step():
-                self.replay.add(ep)
-                self.episodes.write(self.episodes_written, ep)
-                self.episodes_written += 1
-                self.recent_success = (self.recent_success + [float(ep["success"])])[-100:]
-            new = self.base_steps + self.collector.transitions - self.env_steps
-            self.env_steps += new
-            bar.update(new)
-            t0 = time.time()
-            metrics: dict[str, float] = {}
-            while len(
-                self.replay
-            ) >= cfg.learning_starts and self.learner.updates < cfg.offline_updates + int(
-                cfg.updates_per_step * self.env_steps
-            ):
-                metrics = self.learner.update(self.replay.sample(cfg.learner.batch_size))
-            t_up += time.time() - t0
-            if self.env_steps >= next_eval or self.env_steps >= cfg.total_env_steps:
-                next_eval += cfg.eval_interval
-                elapsed = time.time() - start
-                last = self.evaluate()
-                row = dict(metrics)
-                row.update(last)
-                if self.recent_success:
-                    row["collect/success"] = float(np.mean(self.recent_success))
-                row["q/collect_mean"] = float(np.mean(self.collector.last_q))
-                if self.curriculum is not None:
-                    row.update(self.curriculum.stats())
-                    row["collect/replayed_steps"] = float(self.collector.replayed)
-                row["time/env_steps_per_s"] = (self.env_steps - self.base_steps) / max(elapsed, 1e-9)
-                row["time/update_s"] = t_up
-                row["time/elapsed_s"] = elapsed
-                row["time/total_s"] = self.wall_before + elapsed
-                self.log.log(self.env_steps, self.learner.updates, row)
-                self.folder.plot(self.log)
-                bar.set_postfix(success=f"{last['eval/success']:.2f}", updates=self.learner.updates)
-            if self.env_steps >= next_ckpt or self.env_steps >= cfg.total_env_steps:
-                next_ckpt += cfg.checkpoint_interval
-                self.checkpoint()
-        bar.close()
-        return last
+            phases.offline(self)
+        return phases.online(self)
