@@ -1,6 +1,7 @@
 """End-to-end runs of mv-train on MVSynthetic-v0: a short run, resume, errors, kill and resume."""
 
 import json
+import math
 import os
 import re
 import signal
@@ -11,7 +12,13 @@ from pathlib import Path
 import pytest
 import torch
 
+from mv_maniskill.agents.config import ScheduleConfig, TrainConfig
+from mv_maniskill.agents.distributed import CollectionConfig
+from mv_maniskill.agents.model import ModelConfig
+from mv_maniskill.agents.pretrain import PretrainConfig
+from mv_maniskill.agents.replay import ReplayConfig
 from mv_maniskill.agents.run import read_checkpoint
+from mv_maniskill.cli.common import UsageError
 from mv_maniskill.cli.train import main
 from mv_maniskill.data import EpisodeDir
 from mv_maniskill.synthetic import record_demos
@@ -168,7 +175,7 @@ def test_settings_added_after_a_run_match_at_their_defaults():
 
 
 def test_a_setting_that_moved_is_read_where_an_older_run_wrote_it():
-    from mv_maniskill.agents.config import TrainConfig, upgrade_config_dict
+    from mv_maniskill.agents.config import upgrade_config_dict
     from mv_maniskill.agents.run import config_mismatch
 
     now = TrainConfig(task="MVSynthetic-v0", gamma=0.9).to_dict()
@@ -186,6 +193,84 @@ def test_a_setting_that_moved_is_read_where_an_older_run_wrote_it():
         (ROOT / "results" / "insertion__state_mlp__offline_cql1" / "config.json").read_text()
     )
     assert TrainConfig.from_dict(shipped).gamma == shipped["learner"]["gamma"]
+
+
+def test_sub_configs_are_set_and_read_by_their_settings_names():
+    import dataclasses
+
+    from mv_maniskill.cli.train import parse
+
+    model = ModelConfig(channels=8)
+    cfg = TrainConfig(embed_dim=16, model=model, total_env_steps=30)
+    assert (cfg.model.embed_dim, cfg.model.channels, cfg.schedule.total_env_steps) == (16, 8, 30)
+    assert model.embed_dim != 16 and cfg.model is not model  # the config's own copy
+    cfg.embed_dim = 4  # a setting by its name is its sub-config's
+    assert cfg.model.embed_dim == 4 == cfg.embed_dim
+    other = dataclasses.replace(cfg, embed_dim=5, gamma=0.9)
+    assert (other.model.embed_dim, other.replay.gamma, cfg.model.embed_dim, cfg.replay.gamma) == (
+        5,
+        0.9,
+        4,
+        0.98,
+    )
+    assert TrainConfig(embed_dim=4, channels=8, total_env_steps=30) == cfg
+    with pytest.raises(TypeError, match="no setting 'embed_width'"):
+        TrainConfig(embed_width=4)
+    # the flags are the settings' names, without the sub-config's prefix; config.json is flat
+    parsed = parse(["--embed-dim", "8", "--pretrain-updates", "3", "--num-envs", "2", "--gamma", "0.9"])
+    assert (parsed.model.embed_dim, parsed.pretraining.pretrain_updates, parsed.collection.num_envs) == (
+        8,
+        3,
+        2,
+    )
+    assert (
+        parsed.replay.gamma == 0.9 and parsed.to_dict()["embed_dim"] == 8 and "model" not in parsed.to_dict()
+    )
+
+
+def test_every_kept_runs_config_json_reads_back_as_it_was_written():
+    from mv_maniskill.agents.config import upgrade_config_dict
+
+    paths = sorted((ROOT / "results").glob("*/config.json"))
+    assert len(paths) > 20
+    for path in paths:
+        saved = upgrade_config_dict(json.loads(path.read_text()))
+        again = TrainConfig.from_dict(saved).to_dict()
+        for k, v in saved.items():
+            if isinstance(v, dict):
+                assert {n: again[k][n] for n in v} == v, (path, k)
+            else:
+                assert again[k] == v, (path, k)
+
+
+@pytest.mark.parametrize(
+    "group, sub, message",
+    [
+        ("model", ModelConfig(tower="resnet"), "unknown tower 'resnet'; valid towers are strided"),
+        ("replay", ReplayConfig(gamma=0.0), "gamma must be in (0, 1], got 0.0"),
+        (
+            "schedule",
+            ScheduleConfig(updates_per_step=math.nan),
+            "updates_per_step must be a finite number above 0",
+        ),
+        (
+            "pretraining",
+            PretrainConfig(pretrain_keypoints=1.0),
+            "pretrain_keypoints weighs labels of pretraining",
+        ),
+        (
+            "collection",
+            CollectionConfig(collectors="spark"),
+            "unknown collectors 'spark'; valid are local, ray",
+        ),
+    ],
+)
+def test_each_sub_config_refuses_its_own_bad_setting_in_one_line(group, sub, message):
+    with pytest.raises(UsageError) as raised:
+        sub.validate()
+    assert message in str(raised.value) and "\n" not in str(raised.value)
+    with pytest.raises(UsageError, match=re.escape(message)):  # the run's check runs it
+        TrainConfig(**{group: sub}).validate()
 
 
 @pytest.mark.heavy

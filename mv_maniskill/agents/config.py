@@ -4,12 +4,20 @@
     cfg.validate()                       # one-line UsageError naming the first bad setting
     same = TrainConfig.from_dict(cfg.to_dict())
 
-The settings are grouped by who reads them: the Q-network's are a :class:`ModelConfig`
-(:attr:`TrainConfig.model`), the optimiser's a :class:`LearnerConfig`, acting's a
-:class:`CEMConfig` and :class:`ExplorationConfig`, where episodes start a :class:`CurriculumConfig`;
-each checks its own settings, and :meth:`TrainConfig.validate` the settings that concern several
-of them. ``config.json`` files written by older versions load with :meth:`TrainConfig.from_dict`
-(:func:`upgrade_config_dict` moves settings that have since moved).
+The settings are grouped in sub-configs, each defined next to what reads it and checking its own
+settings (its ``validate``): the Q-network's :class:`~mv_maniskill.agents.model.ModelConfig`
+(``cfg.model``), the replay's :class:`~mv_maniskill.agents.replay.ReplayConfig` (``cfg.replay``,
+the discount factor with it), the encoder's start :class:`~mv_maniskill.agents.pretrain.PretrainConfig`
+(``cfg.pretraining``), the collectors' :class:`~mv_maniskill.agents.distributed.CollectionConfig`
+(``cfg.collection``), the phases' :class:`ScheduleConfig` (``cfg.schedule``), and the learner's,
+CEM's, exploration's and curriculum's configs. :meth:`TrainConfig.validate` runs their checks and
+adds those that concern several of them or the run itself (the task, views, demonstrations).
+
+The first five are named as TrainConfig's own settings (:data:`FLAT_GROUPS`): the flags, the keys
+of ``config.json``, ``TrainConfig(embed_dim=16)`` and ``cfg.embed_dim`` are those of the flat
+configuration the runs under results/ were written with. ``config.json`` files written by older
+versions load with :meth:`TrainConfig.from_dict` (:func:`upgrade_config_dict` moves settings that
+have since moved).
 """
 
 from __future__ import annotations
@@ -21,15 +29,20 @@ import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, TypeVar
+
+import tyro
 
 from mv_maniskill import interface
 from mv_maniskill.agents.cem import CEMConfig, CEMSampler
 from mv_maniskill.agents.collect import ExplorationConfig
 from mv_maniskill.agents.curriculum import CurriculumConfig
-from mv_maniskill.agents.encoders import ENCODERS, PRIVILEGED_ENCODERS, SINGLE_VIEW_ENCODERS, encoder_class
+from mv_maniskill.agents.distributed import CollectionConfig
+from mv_maniskill.agents.encoders import PRIVILEGED_ENCODERS, SINGLE_VIEW_ENCODERS, encoder_class
 from mv_maniskill.agents.learner import LearnerConfig
 from mv_maniskill.agents.model import ModelConfig, build_qnetwork
+from mv_maniskill.agents.pretrain import PretrainConfig
+from mv_maniskill.agents.replay import ReplayConfig
 from mv_maniskill.cli.common import UsageError
 from mv_maniskill.data import EpisodeDir
 from mv_maniskill.envs import BACKENDS
@@ -56,15 +69,13 @@ def _from_json(tp: Any, value: Any) -> Any:
     return value
 
 
-def dataclass_from_dict(cls: type, d: dict[str, Any], legacy: dict[str, Any] | None = None):
+def dataclass_from_dict(cls: type, d: dict[str, Any]):
     """An instance of the dataclass ``cls`` from ``d`` (the inverse of ``json.loads(json.dumps(asdict(obj),
-    default=str))``). A field ``d`` lacks (added after it was written) takes its value in ``legacy``
-    (the behaviour a run had before the field existed), else the default; keys of fields that no
-    longer exist are ignored."""
+    default=str))``). A field ``d`` lacks (added after it was written) takes its default; keys of
+    fields that no longer exist are ignored."""
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls) if f.init}
     kwargs = {k: _from_json(hints[k], v) for k, v in d.items() if k in names}
-    kwargs.update({k: v for k, v in (legacy or {}).items() if k in names and k not in d})
     return cls(**kwargs)
 
 
@@ -74,63 +85,10 @@ def config_dict(cfg) -> dict[str, Any]:
 
 
 @dataclass
-class TrainConfig:
-    """Train a QT-Opt agent (Akinola et al.) from images and the gripper bit."""
+class ScheduleConfig:
+    """How long each phase of a run lasts (:mod:`mv_maniskill.agents.phases`), and when it
+    evaluates and checkpoints."""
 
-    task: str = SYNTHETIC_TASK
-    """Task id: MVSynthetic-v0 (built-in synthetic env) or a task of mv_maniskill.envs."""
-    encoder: str = ModelConfig.encoder
-    """Encoder name: sv_shoulder, sv_rgbd, mv_towers, mv_siamese, mv_dropout or mv_qagg; state_mlp reads
-    privileged object positions instead of images (a diagnosis of the RL recipe, never a paper result)."""
-    views: tuple[str, ...] | None = None
-    """Camera names the agent sees; default shoulder for sv_* encoders, all cameras otherwise."""
-    resolution: int | None = None
-    """Image height and width; default 16 for MVSynthetic-v0, 64 otherwise."""
-    num_envs: int = 4
-    """Parallel environments for collection (with collectors=ray: of each collector, and of the
-    learner's own envs, which then only evaluate)."""
-    collectors: Literal["local", "ray"] = "local"
-    """Who collects: local (one vector env in this process) or ray (num_collectors Ray actors, each
-    with its own vector env and a copy of the Q-network; pip install -e '.[ray]')."""
-    num_collectors: int = 2
-    """Ray collector actors (collectors=ray)."""
-    ray_address: str | None = None
-    """host:port of a running Ray cluster to join (collectors=ray); unset: a local Ray with
-    num_collectors CPUs."""
-    weights_every: int = 10
-    """Finished episodes between two pushes of the learner's weights to the Ray collectors."""
-    backend: str = "cpu"
-    """Simulation backend passed to mv_maniskill.envs.make_vec_env: cpu or gpu."""
-    device: str = "cpu"
-    """Torch device of the networks."""
-    torch_threads: int = 1
-    """Torch CPU threads (0: torch's default). One is fastest for these small networks on a shared CPU:
-    on the 2-core test machine the default of 2 threads was 20 to 50 times slower under load."""
-    embed_dim: int = ModelConfig.embed_dim
-    """Width of the tower embeddings and of the Q-network's dense layers (the head's unless head_hidden)."""
-    head_hidden: int | None = ModelConfig.head_hidden
-    """Width of the Q-head's dense layers; None: embed_dim. The head scores every CEM sample of the
-    learner's maximisers, so its width sets most of a state agent's update cost (a 256-wide layer
-    costs four times a 128-wide one)."""
-    channels: int = ModelConfig.channels
-    """Channels of every conv layer of a tower."""
-    tower: str = ModelConfig.tower
-    """Per-view conv tower: strided (stride-2 convs to a 4x4 map, flattened) or spatial_softmax
-    (stride-2 convs to a quarter of the resolution, keypoint maps, their expected image coordinates)."""
-    layer_norm: bool = ModelConfig.layer_norm
-    """LayerNorm in the Q-network's dense layers (RLPD)."""
-    head_merge: str = ModelConfig.head_merge
-    """How the Q-head joins state and action: add (the paper's f + g + h(a)) or concat ([f + g, a])."""
-    action_features: str = ModelConfig.action_features
-    """What the Q-head reads of an action: canonical (what it does: the gripper state it leaves, the
-    displacement zeroed on terminate, so equivalent actions share one value) or raw (the six numbers)."""
-    step_penalty: float = interface.DEFAULT_STEP_PENALTY
-    """Reward paid every step, by the env and in the replay (demonstration rewards are recomputed with it)."""
-    gamma: float = interface.DEFAULT_GAMMA
-    """Discount factor of the returns the replay computes for every stored step (the n-step rewards,
-    their bootstrap discounts and the Monte-Carlo bound the learner's targets read)."""
-    demo_fraction: float | None = 0.5
-    """Share of every batch drawn from the demonstrations once online episodes exist (RLPD); None: uniform."""
     total_env_steps: int = 20_000
     """Environment transitions to collect in total (may be raised on resume)."""
     updates_per_step: float = 1.0
@@ -144,6 +102,66 @@ class TrainConfig:
     """Updates between greedy evaluations (and checkpoints) during the offline phase, logged as
     ``offline/success``, ``offline/length`` and ``offline/terminated`` against updates; 0: evaluate
     and checkpoint only at its end."""
+    eval_interval: int = 2_000
+    """Environment transitions between evaluations."""
+    eval_episodes: int = 20
+    """Greedy episodes per evaluation."""
+    checkpoint_interval: int = 2_000
+    """Environment transitions between checkpoints."""
+
+    def validate(self) -> None:
+        """``UsageError`` naming the first bad setting and what is valid."""
+        for name in (
+            "total_env_steps",
+            "eval_interval",
+            "eval_episodes",
+            "checkpoint_interval",
+            "learning_starts",
+        ):
+            if getattr(self, name) < 1:
+                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
+        for name in ("offline_updates", "offline_eval_interval"):
+            if getattr(self, name) < 0:
+                raise UsageError(f"{name} must be at least 0, got {getattr(self, name)}")
+        # updates_per_step may be fractional (int(updates_per_step * env_steps) updates in all)
+        if not (math.isfinite(self.updates_per_step) and self.updates_per_step > 0):
+            raise UsageError(
+                f"updates_per_step must be a finite number above 0 (fractions allowed), got {self.updates_per_step}"
+            )
+
+
+T = TypeVar("T")
+Flat = Annotated[T, tyro.conf.OmitArgPrefixes]
+"""A sub-config whose settings are TrainConfig's by their own names (see :data:`FLAT_GROUPS`)."""
+
+
+@dataclass(init=False)
+class TrainConfig:
+    """Train a QT-Opt agent (Akinola et al.) from images and the gripper bit."""
+
+    task: str = SYNTHETIC_TASK
+    """Task id: MVSynthetic-v0 (built-in synthetic env) or a task of mv_maniskill.envs."""
+    views: tuple[str, ...] | None = None
+    """Camera names the agent sees; default shoulder for sv_* encoders, all cameras otherwise."""
+    resolution: int | None = None
+    """Image height and width; default 16 for MVSynthetic-v0, 64 otherwise."""
+    model: Flat[ModelConfig] = field(default_factory=ModelConfig)
+    """The Q-network (:class:`mv_maniskill.agents.model.ModelConfig`)."""
+    collection: Flat[CollectionConfig] = field(default_factory=CollectionConfig)
+    """Who collects, in how many envs (:class:`mv_maniskill.agents.distributed.CollectionConfig`)."""
+    backend: str = "cpu"
+    """Simulation backend passed to mv_maniskill.envs.make_vec_env: cpu or gpu."""
+    device: str = "cpu"
+    """Torch device of the networks."""
+    torch_threads: int = 1
+    """Torch CPU threads (0: torch's default). One is fastest for these small networks on a shared CPU:
+    on the 2-core test machine the default of 2 threads was 20 to 50 times slower under load."""
+    step_penalty: float = interface.DEFAULT_STEP_PENALTY
+    """Reward paid every step, by the env and in the replay (demonstration rewards are recomputed with it)."""
+    replay: Flat[ReplayConfig] = field(default_factory=ReplayConfig)
+    """What the replay keeps, samples and discounts (:class:`mv_maniskill.agents.replay.ReplayConfig`)."""
+    schedule: Flat[ScheduleConfig] = field(default_factory=ScheduleConfig)
+    """How long each phase runs, and when it evaluates and checkpoints (:class:`ScheduleConfig`)."""
     seed: int = 0
     """Seed of everything (envs, networks, replay sampling, CEM, exploration)."""
     deterministic: bool = False
@@ -156,55 +174,10 @@ class TrainConfig:
     """Run folder to resume from its last checkpoint (the other flags must match its config)."""
     demo_dir: Path | None = None
     """Episode folder (mv_maniskill.data format) seeding the replay; for MVSynthetic-v0 scripted demos are recorded when omitted."""
-    pretrain_state_dir: Path | None = None
-    """State-mode episode folder holding the same episodes as demo_dir (recorded with one seed): the
-    labels of pretrain_updates. Privileged labels at training time only (a deviation from the paper,
-    see mv_maniskill.agents.pretrain); the agent still acts on images and the gripper bit."""
-    pretrain_updates: int = 0
-    """Supervised steps (batch 64, Adam 1e-3) training the image encoder to regress the state of the
-    demonstration frames from their images before the offline phase; 0: none (the paper)."""
-    pretrain_report_interval: int = 2000
-    """Pretraining steps between its held-out errors in metrics.csv and a checkpoint, from which a
-    killed pretraining resumes (``--resume``) at that step, as an uninterrupted one would go on."""
-    pretrained_from: Path | None = None
-    """Run folder of an earlier run with pretrain_updates whose encoder (and state read-out) this run
-    starts from instead of pretraining again (one pretraining, several Q-learning runs): its encoder,
-    tower, views, resolution, embed_dim, channels and state_readout must be this run's. The weights
-    are those of its checkpoint (the pretrained ones where that run froze its encoder)."""
-    freeze_encoder: bool = False
-    """Keep the pretrained encoder fixed during Q-learning (only the Q-head learns; with
-    state_readout, the read-out's MLP and the Q-head)."""
-    cache_estimates: bool = False
-    """With freeze_encoder and state_readout: compute the frozen read-out's state estimate of every
-    stored frame once (demonstrations after pretraining, online episodes as they arrive) and learn
-    from those instead of running the towers twice per update. The Q-phase then sees unshifted
-    images (random shifts still augment the pretraining); acting always reads the images."""
-    pretrain_keypoints: float = 0.0
-    """Weight of per-view 2-D keypoint labels in pretraining: each view's tower also learns where
-    the state's positions lie in its own image (cameras recomputed from the episode seeds); 0: none."""
-    state_readout: bool = ModelConfig.state_readout
-    """The Q-network reads the images through the pretraining head's state estimate (the image
-    encoder, a linear read-out to the D numbers of the state, then state_mlp's MLP), so Q-learning
-    sees the positions the towers were trained to show. Needs pretrain_updates; images only at run time."""
-    dropout_all_views: float | None = ModelConfig.dropout_all_views
-    """mv_dropout only: the share of training samples (pretraining and unfrozen Q-learning) that keep
-    all views, the smaller non-empty subsets sharing the rest uniformly; unset: the paper's uniform
-    draw over all 2^V - 1 subsets (1/7 keep all three views)."""
-    readout_head: str = ModelConfig.readout_head
-    """The state read-out of state_readout: linear (a linear map of the views' mean embedding) or
-    view_mlp (an MLP on every view's own embedding and the view mask, a non-linear triangulation),
-    or per_view (mv_qagg's and only its: each view's own MLP estimates the state from that view alone,
-    for that view's own Q-network)."""
+    pretraining: Flat[PretrainConfig] = field(default_factory=PretrainConfig)
+    """Where the encoder starts (:class:`mv_maniskill.agents.pretrain.PretrainConfig`)."""
     synthetic_demos: int = 300
     """Scripted demonstrations recorded for MVSynthetic-v0 when no demo_dir is given."""
-    replay_episodes: int = 1_000
-    """Most recent online episodes kept in the replay (demonstrations are kept in addition)."""
-    eval_interval: int = 2_000
-    """Environment transitions between evaluations."""
-    eval_episodes: int = 20
-    """Greedy episodes per evaluation."""
-    checkpoint_interval: int = 2_000
-    """Environment transitions between checkpoints."""
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     """Optimisation settings."""
     cem: CEMConfig = field(default_factory=CEMConfig)
@@ -236,42 +209,60 @@ class TrainConfig:
     mv-train --list-recipes lists them), kept in config.json so a run says where it came from; None:
     none. A label, not a setting: a run resumes under any recipe (or none) whose settings match."""
 
+    def __init__(self, **settings: Any) -> None:
+        """Settings by name: a sub-config of :data:`FLAT_GROUPS` whole (``model=ModelConfig(...)``)
+        and any of its settings by its own name (``embed_dim=16``, applied to a copy of it); the
+        others as fields. ``TypeError`` for a name that is no setting."""
+        flat: dict[str, dict[str, Any]] = {}
+        for name in [k for k in settings if k in GROUP_OF]:
+            flat.setdefault(GROUP_OF[name], {})[name] = settings.pop(name)
+        for f in dataclasses.fields(self):
+            if f.name in settings:
+                value = settings.pop(f.name)
+            elif f.default_factory is not dataclasses.MISSING:
+                value = f.default_factory()
+            else:
+                value = f.default
+            if f.name in FLAT_GROUPS:  # its own copy: the flat setters write into it
+                value = dataclasses.replace(value, **flat.get(f.name, {}))
+            setattr(self, f.name, value)
+        if settings:
+            raise TypeError(f"TrainConfig has no setting {', '.join(map(repr, settings))}")
+        self.__post_init__()
+
     def __post_init__(self) -> None:
         if self.views is None:
-            self.views = ("shoulder",) if self.encoder in SINGLE_VIEW_ENCODERS else interface.CAMERAS
+            self.views = ("shoulder",) if self.model.encoder in SINGLE_VIEW_ENCODERS else interface.CAMERAS
         self.views = tuple(self.views)
         if self.resolution is None:
             self.resolution = DEFAULT_RESOLUTION.get(self.task, 64)
 
     @property
     def obs_mode(self) -> str:
-        if self.encoder in PRIVILEGED_ENCODERS:
+        if self.model.encoder in PRIVILEGED_ENCODERS:
             return "state"
         return "rgb+depth" if self.uses_depth else "rgb"
 
     @property
     def pretrains(self) -> bool:
         """Whether the encoder starts pretrained (here, or in the run ``pretrained_from`` names)."""
-        return self.pretrain_updates > 0 or self.pretrained_from is not None
+        return self.pretraining.pretrains
 
     @property
     def uses_depth(self) -> bool:
-        return self.encoder in ENCODERS and ENCODERS[self.encoder].uses_depth
+        return self.model.uses_depth
 
     @property
     def q_per_view(self) -> bool:
         """The encoder keeps one Q-network per view (``mv_qagg``)."""
-        return self.encoder in ENCODERS and ENCODERS[self.encoder].q_per_view
-
-    @property
-    def model(self) -> ModelConfig:
-        """The Q-network these settings describe (checked as it is made: ``UsageError``)."""
-        return ModelConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(ModelConfig)})
+        return self.model.q_per_view
 
     def validate(self) -> None:
-        """Raise ``UsageError`` naming the first bad setting: those of the Q-network as
-        :class:`ModelConfig` checks them, then the run's own and those that concern several parts."""
-        cls = encoder_class(self.model.encoder)  # ModelConfig checks its settings as it is made
+        """Raise ``UsageError`` naming the first bad setting: each sub-config's own (its
+        ``validate``), then this run's, and those that concern several sub-configs."""
+        for group in (self.model, self.collection, self.replay, self.schedule, self.pretraining):
+            group.validate()
+        cls = encoder_class(self.encoder)
         try:
             interface.camera_indices(list(self.views))
         except ValueError as e:
@@ -298,12 +289,6 @@ class TrainConfig:
                     "curriculum.reverse replays demonstrations in this process's CPU envs: "
                     f"needs --collectors local and --backend cpu, got {self.collectors}, {self.backend}"
                 )
-        if self.pretrain_updates < 0:
-            raise UsageError(f"pretrain_updates must be at least 0, got {self.pretrain_updates}")
-        if self.pretrain_report_interval < 1:
-            raise UsageError(
-                f"pretrain_report_interval must be at least 1 step, got {self.pretrain_report_interval}"
-            )
         if self.pretrain_updates > 0:
             if self.encoder in PRIVILEGED_ENCODERS or not is_simulated(self.task):
                 raise UsageError(
@@ -315,19 +300,6 @@ class TrainConfig:
                     "recorded with mv-collect --state and the same --seed)"
                 )
             self.check_episodes("pretrain_state_dir", self.pretrain_state_dir, obs_mode="state")
-        if self.pretrained_from is not None:
-            if self.pretrain_updates > 0:
-                raise UsageError(
-                    "pretrain_updates and pretrained_from both give the encoder; pass one of them"
-                )
-            if not (Path(self.pretrained_from) / "checkpoint.pt").exists():
-                raise UsageError(
-                    f"pretrained_from: {self.pretrained_from} holds no checkpoint.pt; pass a run folder of mv-train"
-                )
-        if self.pretrain_keypoints < 0:
-            raise UsageError(f"pretrain_keypoints must be at least 0, got {self.pretrain_keypoints}")
-        if self.pretrain_keypoints > 0 and self.pretrain_updates == 0:
-            raise UsageError("pretrain_keypoints weighs labels of pretraining; set pretrain_updates too")
         if self.state_readout and not self.pretrains:
             raise UsageError(
                 "state_readout reads a pretrained estimate; set pretrain_updates (or pretrained_from) too"
@@ -335,10 +307,6 @@ class TrainConfig:
         if self.cache_estimates and not (self.freeze_encoder and self.state_readout):
             raise UsageError(
                 "cache_estimates caches a frozen state read-out; set freeze_encoder and state_readout"
-            )
-        if self.freeze_encoder and not self.pretrains:
-            raise UsageError(
-                "freeze_encoder keeps a pretrained encoder fixed; set pretrain_updates (or pretrained_from) too"
             )
         if self.act_cem_samples is not None and self.act_cem_samples < self.cem.num_elites:
             raise UsageError(
@@ -354,40 +322,13 @@ class TrainConfig:
             )
         if self.backend not in BACKENDS:
             raise UsageError(f"unknown backend {self.backend!r}; valid backends are {', '.join(BACKENDS)}")
-        if self.collectors not in ("local", "ray"):
-            raise UsageError(f"unknown collectors {self.collectors!r}; valid are local, ray")
-        for name in (
-            "num_collectors",
-            "weights_every",
-            "num_envs",
-            "total_env_steps",
-            "eval_interval",
-            "eval_episodes",
-            "checkpoint_interval",
-            "replay_episodes",
-        ):
-            if getattr(self, name) < 1:
-                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.learning_starts < 1:
-            raise UsageError(f"learning_starts must be at least 1, got {self.learning_starts}")
-        for name in ("offline_updates", "offline_eval_interval", "seed", "torch_threads", "synthetic_demos"):
+        for name in ("seed", "torch_threads", "synthetic_demos"):
             if getattr(self, name) < 0:
                 raise UsageError(f"{name} must be at least 0, got {getattr(self, name)}")
-        # updates_per_step may be fractional (int(updates_per_step * env_steps) updates in all)
-        if not (math.isfinite(self.updates_per_step) and self.updates_per_step > 0):
-            raise UsageError(
-                f"updates_per_step must be a finite number above 0 (fractions allowed), got {self.updates_per_step}"
-            )
-        if not 0 < self.gamma <= 1:  # written so that NaN fails
-            raise UsageError(f"gamma must be in (0, 1], got {self.gamma}")
         if not (math.isfinite(self.step_penalty) and 0 <= self.step_penalty < 1):
             raise UsageError(
                 f"step_penalty must be in [0, 1) (reward paid per step), got {self.step_penalty}"
             )
-        if self.demo_fraction is not None and not 0.0 <= self.demo_fraction <= 1.0:
-            raise UsageError(f"demo_fraction is a share of the batch in [0, 1], got {self.demo_fraction}")
-        if not math.isfinite(self.pretrain_keypoints):
-            raise UsageError(f"pretrain_keypoints must be a finite weight, got {self.pretrain_keypoints}")
         if not 8 <= self.resolution <= 1024:
             raise UsageError(f"resolution must be from 8 to 1024 pixels, got {self.resolution}")
 
@@ -452,14 +393,62 @@ class TrainConfig:
         return build_qnetwork(self.model, len(self.views), self.resolution, state_dim).to(self.device)
 
     def to_dict(self) -> dict[str, Any]:
-        return config_dict(self)
+        """Every setting as JSON-able data, as ``config.json`` holds it: the settings of
+        :data:`FLAT_GROUPS` by their own names (``embed_dim``, not ``model.embed_dim``, as the
+        flags), the other sub-configs nested (``learner.lr``)."""
+        nested = config_dict(self)
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            if f.name in FLAT_GROUPS:
+                out.update(nested[f.name])
+            else:
+                out[f.name] = nested[f.name]
+        return out
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         """The config ``to_dict`` wrote (``config.json``, a checkpoint's ``config``), field for field;
         settings a run predates take :data:`LEGACY_SETTINGS`, else their default, and settings that have
         moved since it was written are read where they were (:func:`upgrade_config_dict`)."""
-        return dataclass_from_dict(cls, upgrade_config_dict(d), LEGACY_SETTINGS)
+        d = upgrade_config_dict(d)
+        d.update({k: v for k, v in LEGACY_SETTINGS.items() if k not in d})
+        nested = {k: v for k, v in d.items() if k not in GROUP_OF}
+        for name, group in GROUP_OF.items():
+            if name in d:
+                nested.setdefault(group, {})[name] = d[name]
+        return dataclass_from_dict(cls, nested)
+
+
+FLAT_GROUPS: dict[str, type] = {
+    "model": ModelConfig,
+    "collection": CollectionConfig,
+    "replay": ReplayConfig,
+    "schedule": ScheduleConfig,
+    "pretraining": PretrainConfig,
+}
+"""TrainConfig's sub-configs whose settings are named as if they were its own: ``--embed-dim`` (not
+``--model.embed-dim``), ``embed_dim`` in config.json, ``TrainConfig(embed_dim=16)`` and
+``cfg.embed_dim`` (the same as ``cfg.model.embed_dim``). Each is defined, with its checks, next to
+what reads it. LearnerConfig, CEMConfig, ExplorationConfig and CurriculumConfig keep their prefix."""
+
+GROUP_OF: dict[str, str] = {f.name: g for g, c in FLAT_GROUPS.items() for f in dataclasses.fields(c)}
+"""The sub-config of :data:`FLAT_GROUPS` each of their settings is in, by the setting's name."""
+
+_clash = set(GROUP_OF) & {f.name for f in dataclasses.fields(TrainConfig)}
+assert len(GROUP_OF) == sum(len(dataclasses.fields(c)) for c in FLAT_GROUPS.values()) and not _clash, _clash
+
+
+def _setting(group: str, name: str) -> property:
+    """``cfg.<name>``, read and written in ``cfg.<group>``."""
+    return property(
+        lambda self: getattr(getattr(self, group), name),
+        lambda self, value: setattr(getattr(self, group), name, value),
+        doc=f"``{group}.{name}``",
+    )
+
+
+for _name, _group in GROUP_OF.items():
+    setattr(TrainConfig, _name, _setting(_group, _name))
 
 
 LEGACY_SETTINGS: dict[str, Any] = {

@@ -20,13 +20,44 @@ from __future__ import annotations
 
 import os
 import socket
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 import torch
 
 from mv_maniskill.agents.collect import Collector, QPolicy
+from mv_maniskill.cli.common import UsageError
 from mv_maniskill.envs import make_envs
+
+
+@dataclass
+class CollectionConfig:
+    """Who collects a run's episodes, and in how many envs: this process's vector env, or a pool of
+    Ray collector actors (:class:`RayCollectors`)."""
+
+    num_envs: int = 4
+    """Parallel environments for collection (with collectors=ray: of each collector, and of the
+    learner's own envs, which then only evaluate)."""
+    collectors: Literal["local", "ray"] = "local"
+    """Who collects: local (one vector env in this process) or ray (num_collectors Ray actors, each
+    with its own vector env and a copy of the Q-network; pip install -e '.[ray]')."""
+    num_collectors: int = 2
+    """Ray collector actors (collectors=ray)."""
+    ray_address: str | None = None
+    """host:port of a running Ray cluster to join (collectors=ray); unset: a local Ray with
+    num_collectors CPUs."""
+    weights_every: int = 10
+    """Finished episodes between two pushes of the learner's weights to the Ray collectors."""
+
+    def validate(self) -> None:
+        """``UsageError`` naming the first bad setting and what is valid."""
+        if self.collectors not in ("local", "ray"):
+            raise UsageError(f"unknown collectors {self.collectors!r}; valid are local, ray")
+        for name in ("num_collectors", "weights_every", "num_envs"):
+            if getattr(self, name) < 1:
+                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
+
 
 RESTART_SEED_STRIDE = 104_729
 """Reset seeds of a restarted collector: its seed plus this times its restart count (a prime, so no

@@ -5,8 +5,8 @@
     qnet = build_qnetwork(model, num_views=3, resolution=16)
 
 The number of views and the resolution are the observation's, shared with the envs and the replay,
-so they are arguments rather than settings of the model. ``mv-train``'s settings of the same names
-(:class:`mv_maniskill.agents.config.TrainConfig`) take their defaults from here.
+so they are arguments rather than settings of the model. It is ``mv-train``'s ``model`` settings
+(:class:`mv_maniskill.agents.config.TrainConfig`; flags ``--encoder``, ``--embed-dim`` ...).
 """
 
 from __future__ import annotations
@@ -28,33 +28,46 @@ from mv_maniskill.cli.common import UsageError
 @dataclass
 class ModelConfig:
     """The Q-network ``Q(f(images), g(gripper), h(action))``: its encoder ``f`` and its head.
-    Checked when made: a bad setting is a one-line ``UsageError`` (a ``ValueError``)."""
+    :meth:`validate` (which :func:`build_qnetwork` calls) refuses a bad setting with a one-line
+    ``UsageError`` (a ``ValueError``)."""
 
     encoder: str = "mv_dropout"
-    """Encoder name, a key of :data:`mv_maniskill.agents.encoders.ENCODERS`."""
+    """Encoder name: sv_shoulder, sv_rgbd, mv_towers, mv_siamese, mv_dropout or mv_qagg; state_mlp reads
+    privileged object positions instead of images (a diagnosis of the RL recipe, never a paper result)."""
     embed_dim: int = EMBED_DIM
-    """Width of the tower embeddings and of the head's dense layers (unless ``head_hidden``)."""
+    """Width of the tower embeddings and of the Q-network's dense layers (the head's unless head_hidden)."""
     head_hidden: int | None = None
-    """Width of the Q-head's dense layers; None: ``embed_dim``."""
+    """Width of the Q-head's dense layers; None: embed_dim. The head scores every CEM sample of the
+    learner's maximisers, so its width sets most of a state agent's update cost (a 256-wide layer
+    costs four times a 128-wide one)."""
     channels: int = CHANNELS
     """Channels of every conv layer of a tower."""
     tower: str = "strided"
-    """Per-view conv tower, a key of :data:`mv_maniskill.agents.networks.TOWERS`."""
+    """Per-view conv tower: strided (stride-2 convs to a 4x4 map, flattened) or spatial_softmax
+    (stride-2 convs to a quarter of the resolution, keypoint maps, their expected image coordinates)."""
     layer_norm: bool = True
-    """LayerNorm in the head's dense layers (RLPD)."""
+    """LayerNorm in the Q-network's dense layers (RLPD)."""
     head_merge: str = "add"
-    """How the head joins state and action: add (``f + g + h(a)``) or concat (``[f + g, a]``)."""
+    """How the Q-head joins state and action: add (the paper's f + g + h(a)) or concat ([f + g, a])."""
     action_features: str = "canonical"
-    """What the head reads of an action: canonical (what it does) or raw (the six numbers)."""
+    """What the Q-head reads of an action: canonical (what it does: the gripper state it leaves, the
+    displacement zeroed on terminate, so equivalent actions share one value) or raw (the six numbers)."""
     state_readout: bool = False
-    """Read the images through a state estimate (:class:`mv_maniskill.agents.encoders.StateReadoutEncoder`)."""
-    readout_head: str = "linear"
-    """The state read-out of ``state_readout``, a key of :data:`mv_maniskill.agents.encoders.READOUT_HEADS`."""
+    """The Q-network reads the images through the pretraining head's state estimate (the image
+    encoder, a linear read-out to the D numbers of the state, then state_mlp's MLP), so Q-learning
+    sees the positions the towers were trained to show. Needs pretrain_updates; images only at run time."""
     dropout_all_views: float | None = None
-    """mv_dropout only: the share of training samples that keep all views; None: the paper's
-    uniform draw over the non-empty view subsets."""
+    """mv_dropout only: the share of training samples (pretraining and unfrozen Q-learning) that keep
+    all views, the smaller non-empty subsets sharing the rest uniformly; unset: the paper's uniform
+    draw over all 2^V - 1 subsets (1/7 keep all three views)."""
+    readout_head: str = "linear"
+    """The state read-out of state_readout: linear (a linear map of the views' mean embedding) or
+    view_mlp (an MLP on every view's own embedding and the view mask, a non-linear triangulation),
+    or per_view (mv_qagg's and only its: each view's own MLP estimates the state from that view alone,
+    for that view's own Q-network)."""
 
-    def __post_init__(self) -> None:
+    def validate(self) -> None:
+        """``UsageError`` naming the first bad setting and what is valid."""
         try:
             cls = encoder_class(self.encoder)
         except ValueError as e:
@@ -91,7 +104,12 @@ class ModelConfig:
 
     @property
     def uses_depth(self) -> bool:
-        return ENCODERS[self.encoder].uses_depth
+        return self.encoder in ENCODERS and ENCODERS[self.encoder].uses_depth
+
+    @property
+    def q_per_view(self) -> bool:
+        """The encoder keeps one Q-network per view (``mv_qagg``)."""
+        return self.encoder in ENCODERS and ENCODERS[self.encoder].q_per_view
 
 
 def build_qnetwork(
@@ -99,7 +117,8 @@ def build_qnetwork(
 ) -> QNetwork:
     """The Q-network ``model`` describes, for ``num_views`` views of ``resolution`` pixels.
     ``state_dim``: the size of ``state_mlp``'s state observation, or with ``state_readout`` the size
-    of the state its image encoder is read through."""
+    of the state its image encoder is read through. ``UsageError`` for a bad ``model``."""
+    model.validate()
     m = model
     if m.state_readout:
         if state_dim is None:

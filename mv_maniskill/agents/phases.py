@@ -48,7 +48,7 @@ PRETRAINED_FIELDS = (
 def pretrained_source(cfg: TrainConfig) -> QNetwork:
     """The Q-network of the run ``cfg.pretrained_from`` names, checked against ``cfg``'s encoder:
     ``UsageError`` when that run cannot be read, was not pretrained, or has another encoder."""
-    path = Path(cfg.pretrained_from)
+    path = Path(cfg.pretraining.pretrained_from)
     try:
         src, qnet, raw, _ = load_run(path)
     except (FileNotFoundError, ValueError) as e:
@@ -73,7 +73,7 @@ def load_pretrained(t: Trainer) -> None:
     for mine, theirs in zip(t.pretrained_parts(), parts, strict=True):
         mine.load_state_dict(theirs.state_dict())
     t.learner.sync_targets()
-    if t.cfg.freeze_encoder:
+    if t.cfg.pretraining.freeze_encoder:
         t.freeze()
     t.pretrained = True
     t.log.log(t.env_steps, t.learner.updates, {"time/pretrain_s": time.time() - t0})
@@ -83,15 +83,15 @@ def load_pretrained(t: Trainer) -> None:
 def pretrain(t: Trainer) -> None:
     """State-supervised pretraining of the encoder on the demonstrations (see ``TrainConfig``),
     checkpointed every ``pretrain_report_interval`` steps and resumed from ``t.pretrain_state``."""
-    cfg = t.cfg
+    cfg, pre = t.cfg, t.cfg.pretraining
     resume = t.pretrain_state
     # a resumed pretraining counts the seconds it had taken before its checkpoint
     t0 = time.time() - (resume["seconds"] if resume is not None else 0.0)
     try:
         images = EpisodeDir(cfg.demo_dir)
-        states = paired_states(images, EpisodeDir(cfg.pretrain_state_dir))
+        states = paired_states(images, EpisodeDir(pre.pretrain_state_dir))
         # the replay holds only the run's views, in the run's order: so do the labels
-        keypoints = paired_keypoints(images, states, cfg.views) if cfg.pretrain_keypoints > 0 else None
+        keypoints = paired_keypoints(images, states, cfg.views) if pre.pretrain_keypoints > 0 else None
     except (FileNotFoundError, ValueError) as e:
         raise UsageError(f"pretrain_state_dir: {e}") from None
     readout = cfg.state_readout
@@ -121,16 +121,16 @@ def pretrain(t: Trainer) -> None:
             t.qnet.encoder.image_encoder if readout else t.qnet.encoder,
             [ep["rgb"] for ep in t.replay.demos],
             states,
-            cfg.pretrain_updates,
+            pre.pretrain_updates,
             depth=[ep["depth"] for ep in t.replay.demos] if cfg.uses_depth else None,
             augment_pad=cfg.learner.augment_pad,
             precision=t.learner.precision,
             seed=cfg.seed,
             progress=cfg.progress,
             keypoints=keypoints,
-            keypoint_weight=cfg.pretrain_keypoints,
+            keypoint_weight=pre.pretrain_keypoints,
             head=t.qnet.encoder.readout if readout else None,
-            report_every=cfg.pretrain_report_interval,
+            report_every=pre.pretrain_report_interval,
             on_report=checkpoint,
             resume=resume,
         )
@@ -138,7 +138,7 @@ def pretrain(t: Trainer) -> None:
         raise UsageError(f"pretraining: {e}") from None
     t.pretrain_state = None
     t.learner.sync_targets()
-    if cfg.freeze_encoder:
+    if pre.freeze_encoder:
         t.freeze()
     t.pretrained = True
     report(result, time.time() - t0)
@@ -149,17 +149,17 @@ def pretrain(t: Trainer) -> None:
 def offline(t: Trainer) -> None:
     """Updates on the demonstrations alone (resumable: it runs up to ``offline_updates`` in total),
     evaluated and checkpointed every ``offline_eval_interval`` updates and at its end."""
-    cfg = t.cfg
+    cfg, sched = t.cfg, t.cfg.schedule
     t0 = time.time()
     metrics: dict[str, float] = {}
-    every = cfg.offline_eval_interval
+    every = sched.offline_eval_interval
     for _ in tqdm(
-        range(cfg.offline_updates - t.learner.updates),
+        range(sched.offline_updates - t.learner.updates),
         desc="offline updates",
         disable=not cfg.progress,
     ):
         metrics = t.learner.update(t.replay.sample(cfg.learner.batch_size))
-        if every and t.learner.updates % every == 0 and t.learner.updates < cfg.offline_updates:
+        if every and t.learner.updates % every == 0 and t.learner.updates < sched.offline_updates:
             ev = t.evaluate()
             row = {**metrics, **{k.replace("eval/", "offline/"): v for k, v in ev.items()}}
             row["time/offline_s"] = time.time() - t0
@@ -180,13 +180,13 @@ def online(t: Trainer) -> dict[str, float]:
     replay holds ``learning_starts`` transitions), evaluate every ``eval_interval`` and checkpoint
     every ``checkpoint_interval`` env steps, until ``total_env_steps``; returns the last evaluation's
     metrics (empty when the run had reached its total already)."""
-    cfg = t.cfg
+    cfg, sched = t.cfg, t.cfg.schedule
     t_up = 0.0
-    next_eval = (t.env_steps // cfg.eval_interval + 1) * cfg.eval_interval
-    next_ckpt = (t.env_steps // cfg.checkpoint_interval + 1) * cfg.checkpoint_interval
+    next_eval = (t.env_steps // sched.eval_interval + 1) * sched.eval_interval
+    next_ckpt = (t.env_steps // sched.checkpoint_interval + 1) * sched.checkpoint_interval
     last: dict[str, float] = {}
-    bar = tqdm(total=cfg.total_env_steps, initial=t.env_steps, disable=not cfg.progress, dynamic_ncols=True)
-    while t.env_steps < cfg.total_env_steps:
+    bar = tqdm(total=sched.total_env_steps, initial=t.env_steps, disable=not cfg.progress, dynamic_ncols=True)
+    while t.env_steps < sched.total_env_steps:
         for _, ep in t.collector.step():
             t.replay.add(ep)
             t.episodes.write(t.episodes_written, ep)
@@ -197,13 +197,13 @@ def online(t: Trainer) -> dict[str, float]:
         bar.update(new)
         t0 = time.time()
         metrics: dict[str, float] = {}
-        while len(t.replay) >= cfg.learning_starts and t.learner.updates < cfg.offline_updates + int(
-            cfg.updates_per_step * t.env_steps
+        while len(t.replay) >= sched.learning_starts and t.learner.updates < sched.offline_updates + int(
+            sched.updates_per_step * t.env_steps
         ):
             metrics = t.learner.update(t.replay.sample(cfg.learner.batch_size))
         t_up += time.time() - t0
-        if t.env_steps >= next_eval or t.env_steps >= cfg.total_env_steps:
-            next_eval += cfg.eval_interval
+        if t.env_steps >= next_eval or t.env_steps >= sched.total_env_steps:
+            next_eval += sched.eval_interval
             elapsed = time.time() - t.started
             last = t.evaluate()
             row = dict(metrics)
@@ -221,8 +221,8 @@ def online(t: Trainer) -> dict[str, float]:
             t.log.log(t.env_steps, t.learner.updates, row)
             t.folder.plot(t.log)
             bar.set_postfix(success=f"{last['eval/success']:.2f}", updates=t.learner.updates)
-        if t.env_steps >= next_ckpt or t.env_steps >= cfg.total_env_steps:
-            next_ckpt += cfg.checkpoint_interval
+        if t.env_steps >= next_ckpt or t.env_steps >= sched.total_env_steps:
+            next_ckpt += sched.checkpoint_interval
             t.checkpoint()
     bar.close()
     return last

@@ -17,8 +17,10 @@ training only, and runs that use them say so in their config (``pretrain_state_d
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -27,7 +29,76 @@ from torch import Tensor, nn
 from mv_maniskill.agents.augment import shift_with_offsets
 from mv_maniskill.agents.encoders import StateHead
 from mv_maniskill.agents.networks import autocast
+from mv_maniskill.cli.common import UsageError
 from mv_maniskill.data import EpisodeDir
+
+
+@dataclass
+class PretrainConfig:
+    """Where a run's encoder starts: pretrained here on state labels, taken from an earlier run that
+    was, or neither (the paper); and whether Q-learning then keeps it fixed."""
+
+    pretrain_state_dir: Path | None = None
+    """State-mode episode folder holding the same episodes as demo_dir (recorded with one seed): the
+    labels of pretrain_updates. Privileged labels at training time only (a deviation from the paper,
+    see mv_maniskill.agents.pretrain); the agent still acts on images and the gripper bit."""
+    pretrain_updates: int = 0
+    """Supervised steps (batch 64, Adam 1e-3) training the image encoder to regress the state of the
+    demonstration frames from their images before the offline phase; 0: none (the paper)."""
+    pretrain_report_interval: int = 2000
+    """Pretraining steps between its held-out errors in metrics.csv and a checkpoint, from which a
+    killed pretraining resumes (``--resume``) at that step, as an uninterrupted one would go on."""
+    pretrained_from: Path | None = None
+    """Run folder of an earlier run with pretrain_updates whose encoder (and state read-out) this run
+    starts from instead of pretraining again (one pretraining, several Q-learning runs): its encoder,
+    tower, views, resolution, embed_dim, channels and state_readout must be this run's. The weights
+    are those of its checkpoint (the pretrained ones where that run froze its encoder)."""
+    freeze_encoder: bool = False
+    """Keep the pretrained encoder fixed during Q-learning (only the Q-head learns; with
+    state_readout, the read-out's MLP and the Q-head)."""
+    cache_estimates: bool = False
+    """With freeze_encoder and state_readout: compute the frozen read-out's state estimate of every
+    stored frame once (demonstrations after pretraining, online episodes as they arrive) and learn
+    from those instead of running the towers twice per update. The Q-phase then sees unshifted
+    images (random shifts still augment the pretraining); acting always reads the images."""
+    pretrain_keypoints: float = 0.0
+    """Weight of per-view 2-D keypoint labels in pretraining: each view's tower also learns where
+    the state's positions lie in its own image (cameras recomputed from the episode seeds); 0: none."""
+
+    @property
+    def pretrains(self) -> bool:
+        """Whether the encoder starts pretrained (here, or in the run ``pretrained_from`` names)."""
+        return self.pretrain_updates > 0 or self.pretrained_from is not None
+
+    def validate(self) -> None:
+        """``UsageError`` naming the first bad setting and what is valid (those that concern the
+        task, the demonstrations or the Q-network are ``TrainConfig.validate``'s)."""
+        if self.pretrain_updates < 0:
+            raise UsageError(f"pretrain_updates must be at least 0, got {self.pretrain_updates}")
+        if self.pretrain_report_interval < 1:
+            raise UsageError(
+                f"pretrain_report_interval must be at least 1 step, got {self.pretrain_report_interval}"
+            )
+        if self.pretrained_from is not None:
+            if self.pretrain_updates > 0:
+                raise UsageError(
+                    "pretrain_updates and pretrained_from both give the encoder; pass one of them"
+                )
+            if not (Path(self.pretrained_from) / "checkpoint.pt").exists():
+                raise UsageError(
+                    f"pretrained_from: {self.pretrained_from} holds no checkpoint.pt; pass a run folder of mv-train"
+                )
+        if not math.isfinite(self.pretrain_keypoints):
+            raise UsageError(f"pretrain_keypoints must be a finite weight, got {self.pretrain_keypoints}")
+        if self.pretrain_keypoints < 0:
+            raise UsageError(f"pretrain_keypoints must be at least 0, got {self.pretrain_keypoints}")
+        if self.pretrain_keypoints > 0 and self.pretrain_updates == 0:
+            raise UsageError("pretrain_keypoints weighs labels of pretraining; set pretrain_updates too")
+        if self.freeze_encoder and not self.pretrains:
+            raise UsageError(
+                "freeze_encoder keeps a pretrained encoder fixed; set pretrain_updates (or pretrained_from) too"
+            )
+
 
 STATE_SCALE = StateHead.SCALE
 HUBER_DELTA = 0.5

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +33,31 @@ import numpy as np
 
 from mv_maniskill import interface
 from mv_maniskill.agents.targets import nstep_returns, returns_to_go
+from mv_maniskill.cli.common import UsageError
 from mv_maniskill.data import EpisodeDir, validate_episode
+
+
+@dataclass
+class ReplayConfig:
+    """What the replay keeps and how it samples and discounts (``mv-train --replay-episodes`` ...)."""
+
+    replay_episodes: int = 1_000
+    """Most recent online episodes kept in the replay (demonstrations are kept in addition)."""
+    demo_fraction: float | None = 0.5
+    """Share of every batch drawn from the demonstrations once online episodes exist (RLPD); None: uniform."""
+    gamma: float = interface.DEFAULT_GAMMA
+    """Discount factor of the returns the replay computes for every stored step (the n-step rewards,
+    their bootstrap discounts and the Monte-Carlo bound the learner's targets read)."""
+
+    def validate(self) -> None:
+        """``UsageError`` naming the first bad setting and what is valid."""
+        if self.replay_episodes < 1:
+            raise UsageError(f"replay_episodes must be at least 1, got {self.replay_episodes}")
+        if self.demo_fraction is not None and not 0.0 <= self.demo_fraction <= 1.0:
+            raise UsageError(f"demo_fraction is a share of the batch in [0, 1], got {self.demo_fraction}")
+        if not 0 < self.gamma <= 1:  # written so that NaN fails
+            raise UsageError(f"gamma must be in (0, 1], got {self.gamma}")
+
 
 MEMORY_FRACTION = 0.8
 """Share of the available memory the replay may plan to use."""

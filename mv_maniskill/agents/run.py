@@ -29,7 +29,7 @@ from typing import Any
 
 import torch
 
-from mv_maniskill.agents.config import TrainConfig, config_dict, upgrade_config_dict
+from mv_maniskill.agents.config import TrainConfig, upgrade_config_dict
 from mv_maniskill.agents.encoders import encoder_class
 from mv_maniskill.agents.networks import QEnsemble
 from mv_maniskill.cli.common import UsageError
@@ -377,9 +377,10 @@ class RunFolder:
     def create(self) -> None:
         self.root.mkdir(parents=True, exist_ok=True)
 
-    def write_config(self, cfg) -> None:
-        """``config.json``: every setting of ``cfg`` (a dataclass), readable by :func:`dataclass_from_dict`."""
-        atomic_write_text(self.config_path, json.dumps(config_dict(cfg), indent=2))
+    def write_config(self, cfg: TrainConfig) -> None:
+        """``config.json``: every setting of ``cfg`` (:meth:`TrainConfig.to_dict`, which
+        :meth:`TrainConfig.from_dict` reads back)."""
+        atomic_write_text(self.config_path, json.dumps(cfg.to_dict(), indent=2))
 
     def save_checkpoint(self, state: dict[str, Any]) -> None:
         """``checkpoint.pt``, atomically, as tensors and plain data (:func:`plain_state`)."""

@@ -58,9 +58,9 @@ class Trainer:
     def __init__(self, cfg: TrainConfig):
         cfg.validate()
         self.cfg = cfg
-        if cfg.collectors == "ray":  # before any env or demonstration is made
+        if cfg.collection.collectors == "ray":  # before any env or demonstration is made
             try:
-                check_ray(cfg.ray_address, cfg.num_collectors)
+                check_ray(cfg.collection.ray_address, cfg.collection.num_collectors)
             except RayUnavailable as e:
                 raise UsageError(str(e)) from None
         self.created = False  # whether this start made the run folder (removed if it fails)
@@ -100,10 +100,10 @@ class Trainer:
         if cfg.curriculum.reverse:  # the collector resets each env itself, in a fresh scene as mv-collect
             # records (a reused scene carries contact state over, and the replayed prefix would drift)
             self.envs = make_envs(
-                cfg, cfg.num_envs, autoreset_mode=gym.vector.AutoresetMode.DISABLED, **FRESH_SCENE
+                cfg, cfg.collection.num_envs, autoreset_mode=gym.vector.AutoresetMode.DISABLED, **FRESH_SCENE
             )
         else:
-            self.envs = make_envs(cfg, cfg.num_envs)
+            self.envs = make_envs(cfg, cfg.collection.num_envs)
         self.view_idx = list(range(len(cfg.views)))  # the envs render only cfg.views, in that order
         self.folder.create()
         self.folder.write_config(cfg)
@@ -122,21 +122,22 @@ class Trainer:
         }
         self.episodes = EpisodeDir(self.folder.episodes_path, meta)
         self.replay = EpisodeReplay(
-            cfg.replay_episodes,
+            cfg.replay.replay_episodes,
             (state_dim,) if state_dim else (len(cfg.views), cfg.resolution, cfg.resolution),
             max_episode_steps(self.envs),
             cfg.uses_depth,
             seed=cfg.seed,
-            gamma=cfg.gamma,
+            gamma=cfg.replay.gamma,
             n_step=cfg.learner.n_step,
             step_penalty=cfg.step_penalty,
-            demo_fraction=cfg.demo_fraction,
+            demo_fraction=cfg.replay.demo_fraction,
             bootstrap_truncation=cfg.learner.bootstrap_truncation,
         )
         self.load_demos()
-        if cfg.offline_updates > 0 and len(self.replay) < cfg.learning_starts:
+        sched = cfg.schedule
+        if sched.offline_updates > 0 and len(self.replay) < sched.learning_starts:
             raise UsageError(
-                f"offline_updates needs at least learning_starts={cfg.learning_starts} demonstration transitions, "
+                f"offline_updates needs at least learning_starts={sched.learning_starts} demonstration transitions, "
                 f"the replay holds {len(self.replay)}; pass --demo-dir"
             )
         self.log = self.folder.metrics(cfg.tensorboard)
@@ -157,18 +158,19 @@ class Trainer:
             self.restore(ckpt)
         else:
             self.discard_after(0, -1, -1)
-        if cfg.collectors == "ray":
+        col = cfg.collection
+        if col.collectors == "ray":
             try:
                 self.collector = RayCollectors(
                     cfg,
                     self.qnet,
                     state_dim,
-                    cfg.num_collectors,
+                    col.num_collectors,
                     seed=self.collect_seed(),
                     policy_seed=cfg.seed + 1,
-                    weights_every=cfg.weights_every,
-                    address=cfg.ray_address,
-                    num_cpus=None if cfg.ray_address else cfg.num_collectors,
+                    weights_every=col.weights_every,
+                    address=col.ray_address,
+                    num_cpus=None if col.ray_address else col.num_collectors,
                 )
             except RayUnavailable as e:
                 raise UsageError(str(e)) from None
@@ -203,10 +205,10 @@ class Trainer:
 
     def readout_dim(self) -> int:
         """Size of the state a state read-out estimates: that of the pretraining labels."""
-        if self.cfg.pretrained_from is not None:
+        if self.cfg.pretraining.pretrained_from is not None:
             return self.pretrained_source().encoder.readout.out_features
         try:
-            labels = EpisodeDir(self.cfg.pretrain_state_dir)
+            labels = EpisodeDir(self.cfg.pretraining.pretrain_state_dir)
             first = labels.indices()[0]
             return int(labels.read(first, ("state",))["state"].shape[1])
         except (FileNotFoundError, IndexError, KeyError, ValueError) as e:
@@ -216,7 +218,7 @@ class Trainer:
         """Fix the pretrained parts for Q-learning, and with cache_estimates replace the replay's
         images by the frozen read-out's estimates."""
         self.learner.freeze(self.pretrained_parts())
-        if self.cfg.cache_estimates:
+        if self.cfg.pretraining.cache_estimates:
             t0 = time.time()
             self.replay.cache_estimates(self.learner.estimate_frames)
             self.log.log(self.env_steps, self.learner.updates, {"time/cache_estimates_s": time.time() - t0})
@@ -254,7 +256,7 @@ class Trainer:
         self.learner.load_state_dict(ckpt["learner"])
         self.pretrained = bool(ckpt.get("pretrained", False))
         self.pretrain_state = None if self.pretrained else ckpt.get("pretrain")
-        if self.pretrained and self.cfg.freeze_encoder:
+        if self.pretrained and self.cfg.pretraining.freeze_encoder:
             self.freeze()
         if self.curriculum is not None and ckpt.get("curriculum") is not None:
             self.curriculum.load_state_dict(ckpt["curriculum"])
@@ -305,7 +307,7 @@ class Trainer:
             self.envs,
             policy,
             self.view_idx,
-            self.cfg.eval_episodes,
+            self.cfg.schedule.eval_episodes,
             self.cfg.uses_depth,
             seed=interface.TRAIN_EVAL_SEED + self.cfg.seed,
         )
@@ -339,12 +341,12 @@ class Trainer:
         """Train until ``total_env_steps`` (:mod:`mv_maniskill.agents.phases`: the encoder's start,
         the offline phase, the online phase, each skipped where the checkpoint has it done);
         returns the last evaluation's metrics."""
-        cfg = self.cfg
+        pre = self.cfg.pretraining
         self.started = time.time()
-        if cfg.pretrained_from is not None and not self.pretrained:
+        if pre.pretrained_from is not None and not self.pretrained:
             phases.load_pretrained(self)
-        elif cfg.pretrain_updates > 0 and not self.pretrained:
+        elif pre.pretrain_updates > 0 and not self.pretrained:
             phases.pretrain(self)
-        if self.learner.updates < cfg.offline_updates:
+        if self.learner.updates < self.cfg.schedule.offline_updates:
             phases.offline(self)
         return phases.online(self)
