@@ -20,10 +20,44 @@ from __future__ import annotations
 
 import os
 import socket
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import numpy as np
 import torch
+
+from mv_maniskill.agents.collect import Collector, QPolicy
+from mv_maniskill.cli.common import UsageError
+from mv_maniskill.envs import make_envs
+
+
+@dataclass
+class CollectionConfig:
+    """Who collects a run's episodes, and in how many envs: this process's vector env, or a pool of
+    Ray collector actors (:class:`RayCollectors`)."""
+
+    num_envs: int = 4
+    """Parallel environments for collection (with collectors=ray: of each collector, and of the
+    learner's own envs, which then only evaluate)."""
+    collectors: Literal["local", "ray"] = "local"
+    """Who collects: local (one vector env in this process) or ray (num_collectors Ray actors, each
+    with its own vector env and a copy of the Q-network; pip install -e '.[ray]')."""
+    num_collectors: int = 2
+    """Ray collector actors (collectors=ray)."""
+    ray_address: str | None = None
+    """host:port of a running Ray cluster to join (collectors=ray); unset: a local Ray with
+    num_collectors CPUs."""
+    weights_every: int = 10
+    """Finished episodes between two pushes of the learner's weights to the Ray collectors."""
+
+    def validate(self) -> None:
+        """``UsageError`` naming the first bad setting and what is valid."""
+        if self.collectors not in ("local", "ray"):
+            raise UsageError(f"unknown collectors {self.collectors!r}; valid are local, ray")
+        for name in ("num_collectors", "weights_every", "num_envs"):
+            if getattr(self, name) < 1:
+                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
+
 
 RESTART_SEED_STRIDE = 104_729
 """Reset seeds of a restarted collector: its seed plus this times its restart count (a prime, so no
@@ -82,6 +116,17 @@ def local_ray_kwargs(num_cpus: int | None, environ: dict[str, str] | None = None
     return dict(num_cpus=num_cpus, log_to_driver=False, include_dashboard=False)
 
 
+def check_ray(address: str | None, num_collectors: int) -> None:
+    """:class:`RayUnavailable` unless a run can collect on Ray: Ray is installed, and something
+    answers at ``address``, or (without one) a local Ray of ``num_collectors`` CPUs would start with
+    authentication (:func:`local_ray_kwargs`). What ``mv-train`` checks before it makes anything."""
+    import_ray()
+    if address is not None:
+        check_address(address)
+    else:
+        local_ray_kwargs(num_collectors)
+
+
 def init_ray(address: str | None, num_cpus: int | None = None) -> Any:
     """Join the cluster at ``address``, or start a local Ray (``num_cpus`` CPUs, with
     :func:`local_ray_kwargs`) where it is None."""
@@ -101,9 +146,6 @@ class CollectorWorker:
     it can be tested without Ray; :func:`collector_actor` wraps it as an actor)."""
 
     def __init__(self, cfg, state_dim: int | None, seed: int, policy_seed: int, torch_threads: int = 1):
-        from mv_maniskill.agents.collect import Collector, QPolicy
-        from mv_maniskill.agents.trainer import make_envs
-
         if torch_threads > 0:
             torch.set_num_threads(torch_threads)
         self.cfg, self.seed = cfg, seed

@@ -3,7 +3,8 @@
     run = RunFolder("runs/my_run")
     run.write_config(cfg)          # config.json (TrainConfig.from_dict reads it back, field for field)
     run.save_checkpoint(state)     # checkpoint.pt, atomically: tensors and plain data only
-    run.check_resumable(cfg)       # one-line UsageError naming every setting that differs
+    run.check_new(cfg)             # UsageError unless the folder is new (or this run's unstarted start)
+    ckpt = run.resume_checkpoint(cfg)   # one-line UsageError naming every setting that differs
     log = run.metrics()            # metrics.csv (long format) and TensorBoard events
     run.plot(log)                  # learning_curve.png
     run.discard_after(...)         # what a killed run wrote after its last checkpoint
@@ -21,20 +22,22 @@ of the synthetic task), and what the evaluation commands add (``eval_subsets.csv
 from __future__ import annotations
 
 import csv
-import dataclasses
 import hashlib
 import io
 import json
 import os
-import types
-import typing
 import warnings
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from mv_maniskill.agents.config import TrainConfig, upgrade_config_dict
+from mv_maniskill.agents.encoders import encoder_class
+from mv_maniskill.agents.networks import QEnsemble
+from mv_maniskill.cli.common import UsageError
 from mv_maniskill.data import (
+    LOCK_FILE,
     EpisodeDir,
     atomic_write_bytes,
     atomic_write_csv,
@@ -44,11 +47,6 @@ from mv_maniskill.data import (
     first_line,
     read_json,
 )
-
-
-class UsageError(ValueError):
-    """A user mistake reported as one line on stderr with exit code 2."""
-
 
 RESUMABLE_CHANGES = frozenset(
     {
@@ -271,37 +269,6 @@ def read_config_json(
     return c
 
 
-# -- config round trip -----------------------------------------------------------------------------
-def _from_json(tp: Any, value: Any) -> Any:
-    """``value`` (as ``json.loads`` gave it) as the annotated type ``tp``: nested dataclasses, paths,
-    tuples and optionals rebuilt; anything else as it is."""
-    if value is None:
-        return None
-    origin = typing.get_origin(tp)
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return _from_json(args[0], value) if len(args) == 1 else value
-    if dataclasses.is_dataclass(tp):
-        return dataclass_from_dict(tp, value)
-    if tp is Path:
-        return Path(value)
-    if origin is tuple:
-        return tuple(value)
-    return value
-
-
-def dataclass_from_dict(cls: type, d: dict[str, Any], legacy: dict[str, Any] | None = None):
-    """An instance of the dataclass ``cls`` from ``d`` (the inverse of ``json.loads(json.dumps(asdict(obj),
-    default=str))``). A field ``d`` lacks (added after it was written) takes its value in ``legacy``
-    (the behaviour a run had before the field existed), else the default; keys of fields that no
-    longer exist are ignored."""
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls) if f.init}
-    kwargs = {k: _from_json(hints[k], v) for k, v in d.items() if k in names}
-    kwargs.update({k: v for k, v in (legacy or {}).items() if k in names and k not in d})
-    return cls(**kwargs)
-
-
 # -- logging ---------------------------------------------------------------------------------------
 class MetricsLog:
     """Append-only long-format CSV: ``env_step,update,key,value``; with ``tensorboard_dir``, the same
@@ -490,9 +457,10 @@ class RunFolder:
     def create(self) -> None:
         self.root.mkdir(parents=True, exist_ok=True)
 
-    def write_config(self, cfg) -> None:
-        """``config.json``: every setting of ``cfg`` (a dataclass), readable by :func:`dataclass_from_dict`."""
-        atomic_write_text(self.config_path, json.dumps(config_dict(cfg), indent=2))
+    def write_config(self, cfg: TrainConfig) -> None:
+        """``config.json``: every setting of ``cfg`` (:meth:`TrainConfig.to_dict`, which
+        :meth:`TrainConfig.from_dict` reads back)."""
+        atomic_write_text(self.config_path, json.dumps(cfg.to_dict(), indent=2))
 
     def save_checkpoint(self, state: dict[str, Any]) -> None:
         """``checkpoint.pt``, atomically, as tensors and plain data (:func:`plain_state`)."""
@@ -510,6 +478,43 @@ class RunFolder:
         diff = config_mismatch(saved, now, defaults)
         if diff:
             raise UsageError(f"config does not match the checkpoint in {self.root}: {'; '.join(diff)}")
+
+    def resume_checkpoint(self, cfg: TrainConfig) -> dict[str, Any]:
+        """The checkpoint the run ``cfg`` describes resumes from; ``UsageError`` when it cannot be
+        read, holds the weights only (an exported run), or was written with other settings
+        (:meth:`check_resumable`, on its config as :func:`upgrade_config_dict` reads it)."""
+        try:
+            ckpt = self.load_checkpoint()
+        except ValueError as e:
+            raise UsageError(f"resume: {e}") from None
+        missing = [k for k in ("replay", "learner", "episodes_written", "env_steps") if k not in ckpt]
+        if missing or not all(k in ckpt["learner"] for k in ("target1", "optimizer", "updates")):
+            raise UsageError(
+                f"resume: {self.checkpoint_path} holds the weights only (an exported run); "
+                "it can be evaluated, or trained from with --pretrained-from, not resumed"
+            )
+        self.check_resumable(cfg.to_dict(), upgrade_config_dict(ckpt["config"]), _defaults(cfg))
+        return ckpt
+
+    def check_new(self, cfg: TrainConfig) -> None:
+        """``UsageError`` unless this folder, for the new run ``cfg``, is missing, empty, or this
+        run's own start that was killed before its first checkpoint (its config.json that of
+        ``cfg``): no other folder is written to."""
+        root = self.root
+        if not root.exists() or not any(p.name != LOCK_FILE for p in root.iterdir()):
+            return
+        if self.has_checkpoint():
+            raise UsageError(f"{root} already holds a run; resume it with --resume {root}")
+        try:
+            saved = upgrade_config_dict(read_config_json(self.config_path))
+            diff = config_mismatch(saved, cfg.to_dict(), _defaults(cfg))
+            why = f"its config.json differs: {'; '.join(diff)}" if diff else ""
+        except (FileNotFoundError, ValueError) as e:
+            why = str(e)
+        if why:
+            raise UsageError(
+                f"{root} exists and is not this run's folder ({why}); pass another --run-name or --output-dir"
+            )
 
     def metrics(self, tensorboard: bool = True) -> MetricsLog:
         return MetricsLog(self.metrics_path, self.tensorboard_path if tensorboard else None)
@@ -538,8 +543,6 @@ class RunFolder:
     def load(self):
         """``(train config, Q-network with the run's latest weights, the checkpoint's raw config dict,
         its env steps)``: how ``mv-eval`` and the scripts read a run."""
-        from mv_maniskill.agents.trainer import TrainConfig
-
         ckpt = self.load_checkpoint()
         c = ckpt["config"]
         cfg = TrainConfig.from_dict(c)
@@ -548,8 +551,6 @@ class RunFolder:
         if "encoder.readout.mean" in weights:
             state_dim = int(weights["encoder.readout.mean"].shape[0])
         elif "encoder.mlp.0.weight" in weights:
-            from mv_maniskill.agents.encoders import encoder_class
-
             state_dim = encoder_class(cfg.encoder).state_dim_of(int(weights["encoder.mlp.0.weight"].shape[1]))
         qnet = cfg.build_qnetwork(state_dim)
         try:
@@ -561,9 +562,10 @@ class RunFolder:
         return cfg, qnet, c, int(ckpt.get("env_steps", 0))
 
 
-def config_dict(cfg) -> dict[str, Any]:
-    """A dataclass config as JSON-able dict (paths as strings, tuples as lists)."""
-    return json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+def _defaults(cfg: TrainConfig) -> dict[str, Any]:
+    """The settings a run of ``cfg``'s task and encoder has where it gives none: what a setting a
+    saved config predates is compared with (:func:`config_mismatch`)."""
+    return TrainConfig(task=cfg.task, encoder=cfg.encoder).to_dict()
 
 
 def run_folder(path: str | Path) -> RunFolder:
@@ -618,8 +620,6 @@ def load_agent(path: str | Path, more: list[Path] | tuple[Path, ...] = ()):
     with ``more`` runs), a :class:`mv_maniskill.agents.networks.QEnsemble` of its members (same task
     and views required). Returns ``(first member's config, Q-network, its raw config, its env steps,
     the member folders)``."""
-    from mv_maniskill.agents.networks import QEnsemble
-
     listed = ensemble_members(path)
     if listed is not None and more:
         raise ValueError(f"{path} is already an ensemble ({ENSEMBLE_FILE}); give its members no further runs")

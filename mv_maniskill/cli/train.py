@@ -23,14 +23,28 @@ import sys
 import tyro
 
 from mv_maniskill import recipes
-from mv_maniskill.agents.run import UsageError
 from mv_maniskill.agents.trainer import TrainConfig, Trainer
+from mv_maniskill.cli.common import UsageError, run_cli
 
 DESCRIPTION = (
     f"{TrainConfig.__doc__} Start from a named preset with --recipe NAME (mv-train --list-recipes "
     "lists them), the other flags overriding single settings of it; without one, the defaults below "
     "are tuned for the synthetic task MVSynthetic-v0."
 )
+
+
+RENAMED_FLAGS = {"--learner.gamma": "--gamma"}
+"""Flags of settings that have moved (see :data:`mv_maniskill.agents.config.MOVED_SETTINGS`), and
+their names now: a command line written before the move means the same."""
+
+
+def renamed(argv: list[str]) -> list[str]:
+    """``argv`` with the flags of :data:`RENAMED_FLAGS` (also as ``--flag=value``) under their new names."""
+    out = []
+    for arg in argv:
+        name, eq, value = arg.partition("=")
+        out.append(RENAMED_FLAGS.get(name, name) + eq + value)
+    return out
 
 
 def split_recipe(argv: list[str]) -> tuple[str | None, bool, list[str]]:
@@ -57,7 +71,7 @@ def split_recipe(argv: list[str]) -> tuple[str | None, bool, list[str]]:
 def parse(argv: list[str]) -> TrainConfig:
     """The TrainConfig of an mv-train command line (``--recipe`` resolved, nothing validated or
     read from disk); tyro's own errors and ``--help`` exit as tyro does."""
-    name, _, rest = split_recipe(argv)
+    name, _, rest = split_recipe(renamed(argv))
     if name is None:
         return tyro.cli(TrainConfig, args=rest, description=DESCRIPTION)
     recipe = recipes.get(name)
@@ -67,8 +81,6 @@ def parse(argv: list[str]) -> TrainConfig:
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point ``mv-train``."""
-    from mv_maniskill.cli.common import run_cli
-
     argv = list(sys.argv[1:] if argv is None else argv)
     parsed: list[TrainConfig] = []
 
