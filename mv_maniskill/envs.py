@@ -192,7 +192,7 @@ def steps_per_second(
     env is reset when an episode ends (timed) unless ``reset_on_end=False`` (it steps on past the time
     limit); a vector env resets itself. ``actions``: ``(rng) -> action`` (default
     :func:`random_actions`); ``desc``: show a progress bar. The one timing loop of ``mv-demo`` and
-    ``scripts/bench_env.py``."""
+    ``scripts/bench/bench_env.py``."""
     import time
 
     import numpy as np

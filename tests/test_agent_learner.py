@@ -212,7 +212,7 @@ def test_cached_estimates_learn_as_the_towers_would(tmp_path):
 
 
 def test_each_labelled_part_of_an_update_runs_once_and_the_head_width_is_the_setting():
-    """The profile of ``scripts/bench_agent.py --profile``: every part PROFILE_PARTS names is recorded
+    """The profile of ``scripts/bench/bench_agent.py --profile``: every part PROFILE_PARTS names is recorded
     once per update (the online encoding and the scoring share one label); and ``head_hidden`` sets
     the Q-head's width, the cost of every CEM sample, independently of the embedding's."""
     from torch.profiler import profile

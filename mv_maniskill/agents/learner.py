@@ -116,7 +116,7 @@ PROFILE_SCORE = "learner/score"
 PROFILE_BACKWARD = "learner/backward"
 PROFILE_STEP = "learner/optimizer_and_targets"
 PROFILE_PARTS = (PROFILE_TARGETS, PROFILE_PICK, PROFILE_SCORE, PROFILE_BACKWARD, PROFILE_STEP)
-"""The parts of :meth:`Learner.update` labelled for ``torch.profiler`` (``scripts/bench_agent.py
+"""The parts of :meth:`Learner.update` labelled for ``torch.profiler`` (``scripts/bench/bench_agent.py
 --profile``): the TD targets (both target networks' encodings, CEM on the first, the clipped
 double-Q), CEM's pick on the online network (for the CQL gap and ``conservative_policy``), the
 scoring of the data's, random and picked actions (the online encoder included), the backward pass,

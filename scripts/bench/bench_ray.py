@@ -1,6 +1,6 @@
 """Local collection against Ray collectors, and what shipping one episode costs.
 
-    python scripts/bench_ray.py [--task MVStackLarge-v1] [--env-steps 300] [--encoder mv_dropout]
+    python scripts/bench/bench_ray.py [--task MVStackLarge-v1] [--env-steps 300] [--encoder mv_dropout]
 
 For each mode (local: one process with a 2-worker vector env; ray: 2 collector actors with one env
 each, through a local Ray of 2 CPUs) a short training run from an untrained network (one update per

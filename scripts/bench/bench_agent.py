@@ -1,12 +1,12 @@
 """Benchmark the agent: learner updates/s and CEM action-selection latency, per encoder and setting.
 
-Usage: .venv/bin/python scripts/bench_agent.py [--resolution 64] [--threads 1] [--repeats 5]
+Usage: .venv/bin/python scripts/bench/bench_agent.py [--resolution 64] [--threads 1] [--repeats 5]
           [--precision float32 bfloat16] [--encoders mv_dropout state_mlp] [--towers strided]
           [--embed-dim 64] [--head-hidden 0 128] [--head-merge add] [--cql-weight 0] [--n-step 1]
           [--cem 32x3 16x2] [--batch 32 128] [--rounds 3] [--profile]
 
 The state agent's settings (embed 256, concat head, canonical actions, CQL 1.0, 3-step returns):
-  scripts/bench_agent.py --encoders state_mlp --embed-dim 256 --head-merge concat --cql-weight 1
+  scripts/bench/bench_agent.py --encoders state_mlp --embed-dim 256 --head-merge concat --cql-weight 1
                          --n-step 3 --batch 64 --cem 32x3 16x2 --profile
 
 Inputs are random: uint8 images with 3 views (1 for sv_* encoders), or a ``--state-dim`` privileged

@@ -5,7 +5,7 @@ Rendering (default): a table of steps/s of MVStackLarge-v1 (rgb+depth) vs stock 
 one and two processes (zero-displacement actions; a single env is not reset, the two-worker vector
 env auto-resets), timed by ``mv_maniskill.envs.steps_per_second``:
 
-    .venv/bin/python scripts/bench_env.py
+    .venv/bin/python scripts/bench/bench_env.py
 
 State mode (``--state``): each task's zero-action state-mode steps (no reset, after 10 warm-up
 steps) and seeded resets, each measured in a fresh process whose ``PYTHONPATH`` is this checkout,
@@ -15,7 +15,7 @@ reported with the new/old ratio. Stock StackCube-v1 and PegInsertionSide-v1 run 
 ``--profile`` adds a cProfile of each task's steps and resets (one repeat), split into its parts
 (controller, physics, evaluate, observation, episode initialisation, ...). Run on one core:
 
-    LP_NUM_THREADS=1 taskset -c 0 .venv/bin/python scripts/bench_env.py --state --compare /tmp/base61 --profile
+    LP_NUM_THREADS=1 taskset -c 0 .venv/bin/python scripts/bench/bench_env.py --state --compare /tmp/base61 --profile
 """
 
 from __future__ import annotations
@@ -88,7 +88,7 @@ def bench_vector(name: str, resolution: int, steps: int, workers: int) -> float:
 # --------------------------------------------------------------------------- state mode and resets
 MV_TASKS = ("MVStackLarge-v1", "MVStackSmall-v1", "MVInsertion-v1")
 STOCK_TASKS = ("StackCube-v1", "PegInsertionSide-v1")
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 STEP_PARTS = (
     # (label, file suffix, function name): cumulative time of that function per step

@@ -1,6 +1,6 @@
 """Where a cached-estimate update spends its time: the share taken by the TD targets.
 
-    python scripts/bench_targets.py [--updates 200] [--batch-size 64]
+    python scripts/bench/bench_targets.py [--updates 200] [--batch-size 64]
 
 The image recipe's Q-network (deep spatial-softmax towers, state read-out of 16 numbers, embed
 256, concat head, LayerNorm) with its read-out frozen learns from cached estimates (random ones

@@ -1,6 +1,6 @@
 """Benchmark encoder pretraining: seconds per step of the image recipe's pretraining, per encoder.
 
-Usage: .venv/bin/python scripts/bench_pretrain.py [--encoders mv_dropout mv_qagg sv_shoulder sv_rgbd]
+Usage: .venv/bin/python scripts/bench/bench_pretrain.py [--encoders mv_dropout mv_qagg sv_shoulder sv_rgbd]
                                                   [--steps 20] [--threads 1] [--precision float32]
 
 The recipe's settings (mv-recipe): 64 px images, deep spatial-softmax towers, embed 256, the
