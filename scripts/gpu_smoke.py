@@ -1,4 +1,4 @@
-"""GPU smoke test (issue 11): what batched PhysX-GPU simulation and rendering must get right, in one run.
+"""GPU smoke test: what batched PhysX-GPU simulation and rendering must get right, in one run.
 
 Every check runs even when an earlier one fails, and its outcome goes into one JSON file (``--out``);
 the exit code is 1 when any check failed. On a CUDA machine (about 5 minutes on one H100):
