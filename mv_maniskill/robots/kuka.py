@@ -18,6 +18,7 @@ from mani_skill.agents.controllers import (
 from mani_skill.agents.registration import register_agent
 from mani_skill.utils import sapien_utils
 
+from .controllers import NumpyEEPosController
 from .kuka_urdf import FINGER_TRAVEL, FLANGE_OFFSET, JOINTS, TCP_OFFSET, URDF_PATH
 
 SHOULDER_HEIGHT = JOINTS[0][1] + JOINTS[1][1]  # base -> joint 2: 0.36 m
@@ -111,6 +112,8 @@ class KukaIiwa14Gripper(BaseAgent):
         )
         arm_pd_ee_target_delta_pos = deepcopy(arm_pd_ee_delta_pos)
         arm_pd_ee_target_delta_pos.use_target = True
+        # ManiSkill's controller, its CPU step in numpy: the same targets bit for bit (controllers.py)
+        arm_pd_ee_delta_pos.controller_cls = NumpyEEPosController
         gripper = PDJointPosMimicControllerConfig(
             self.gripper_joint_names,
             lower=self.gripper_closed_target,
