@@ -109,52 +109,68 @@ def set_actor_color(actor: Actor, colors: torch.Tensor, env_idx=None) -> None:
 # through ManiSkill's batched properties as before.
 
 
-def actor_positions(actors) -> torch.Tensor:
+def as_tensor(x, device=None) -> torch.Tensor:
+    """``x`` as a tensor: a numpy array (a ``native`` read or a result computed from one) without a
+    copy, a tensor as it is."""
+    if isinstance(x, torch.Tensor):
+        return x
+    t = torch.from_numpy(np.ascontiguousarray(x))
+    return t if device is None else t.to(device)
+
+
+def actor_positions(actors, native: bool = False):
     """(N, K, 3) world positions of ``actors`` (K of them), equal to
-    ``torch.stack([a.pose.p for a in actors], dim=1)``."""
+    ``torch.stack([a.pose.p for a in actors], dim=1)``. ``native``: on the CPU backend a float32
+    numpy array of the same numbers (for numpy arithmetic); the GPU backend always gives the tensor."""
     if actors[0].scene.gpu_sim_enabled:
         return torch.stack([a.pose.p for a in actors], dim=1)
     p = np.array([[obj.pose.p for obj in a._objs] for a in actors], dtype=np.float32)  # (K, N, 3)
-    return torch.from_numpy(np.ascontiguousarray(p.transpose(1, 0, 2))).to(actors[0].device)
+    p = np.ascontiguousarray(p.transpose(1, 0, 2))
+    return p if native else torch.from_numpy(p).to(actors[0].device)
 
 
-def actor_pose(actor) -> Pose:
-    """The batched pose of ``actor``, equal to ``actor.pose``."""
+def actor_pose(actor, native: bool = False):
+    """The batched pose of ``actor``, equal to ``actor.pose``; ``native``: on the CPU backend its raw
+    (N, 7) float32 numpy array (position, quaternion), on the GPU the Pose."""
     if actor.scene.gpu_sim_enabled:
         return actor.pose
     raw = np.array([np.concatenate([obj.pose.p, obj.pose.q]) for obj in actor._objs], dtype=np.float32)
-    return Pose(raw_pose=torch.from_numpy(raw).to(actor.device))
+    return raw if native else Pose(raw_pose=torch.from_numpy(raw).to(actor.device))
 
 
-def link_position(link) -> torch.Tensor:
-    """(N, 3) world position of an articulation ``link``, equal to ``link.pose.p``."""
+def link_position(link, native: bool = False):
+    """(N, 3) world position of an articulation ``link``, equal to ``link.pose.p`` (``native``: on
+    the CPU backend as a float32 numpy array)."""
     if link.scene.gpu_sim_enabled:
         return link.pose.p
     p = np.array([obj.entity_pose.p for obj in link._objs], dtype=np.float32)
-    return torch.from_numpy(p).to(link.device)
+    return p if native else torch.from_numpy(p).to(link.device)
 
 
-def actor_speeds(actors) -> tuple[torch.Tensor, torch.Tensor]:
+def actor_speeds(actors, native: bool = False):
     """(N, K) linear and (N, K) angular speed of each of ``actors``: the norms
-    ``torch.linalg.norm(a.linear_velocity, axis=1)`` (and angular) that ``Actor.is_static`` takes."""
+    ``torch.linalg.norm(a.linear_velocity, axis=1)`` (and angular) that ``Actor.is_static`` takes
+    (torch's norm, whose rounding numpy's does not match; ``native``: on the CPU backend returned as
+    numpy arrays)."""
     if actors[0].scene.gpu_sim_enabled:
         lin = torch.stack([a.linear_velocity for a in actors], dim=1)
         ang = torch.stack([a.angular_velocity for a in actors], dim=1)
-    else:
-        dev = actors[0].device
-        lin = np.array([[b.linear_velocity for b in a._bodies] for a in actors], dtype=np.float32)
-        ang = np.array([[b.angular_velocity for b in a._bodies] for a in actors], dtype=np.float32)
-        lin = torch.from_numpy(np.ascontiguousarray(lin.transpose(1, 0, 2))).to(dev)
-        ang = torch.from_numpy(np.ascontiguousarray(ang.transpose(1, 0, 2))).to(dev)
-    return torch.linalg.norm(lin, axis=-1), torch.linalg.norm(ang, axis=-1)
+        return torch.linalg.norm(lin, axis=-1), torch.linalg.norm(ang, axis=-1)
+    dev = actors[0].device
+    lin = np.array([[b.linear_velocity for b in a._bodies] for a in actors], dtype=np.float32)
+    ang = np.array([[b.angular_velocity for b in a._bodies] for a in actors], dtype=np.float32)
+    lin = torch.linalg.norm(torch.from_numpy(np.ascontiguousarray(lin.transpose(1, 0, 2))), axis=-1)
+    ang = torch.linalg.norm(torch.from_numpy(np.ascontiguousarray(ang.transpose(1, 0, 2))), axis=-1)
+    return (lin.numpy(), ang.numpy()) if native else (lin.to(dev), ang.to(dev))
 
 
-def contact_force_norms(scene, pairs) -> torch.Tensor:
+def contact_force_norms(scene, pairs, native: bool = False):
     """(N, P) magnitude (N) of the contact force between each pair ``(a, b)`` of actors or links in
     ``pairs``: ``torch.linalg.norm(scene.get_pairwise_contact_forces(a, b), dim=-1)`` for every pair,
     which on the CPU backend walks the scene's whole contact list once per pair; here once for all
     pairs, summing each pair's impulses in the same order and precision as ManiSkill
-    (``sapien_utils.compute_total_impulse``). The GPU backend uses ManiSkill's pair queries."""
+    (``sapien_utils.compute_total_impulse``). The GPU backend uses ManiSkill's pair queries.
+    ``native``: on the CPU backend a numpy array."""
     if scene.gpu_sim_enabled:
         return torch.stack(
             [torch.linalg.norm(scene.get_pairwise_contact_forces(a, b), dim=-1) for a, b in pairs], dim=1
@@ -175,8 +191,9 @@ def contact_force_norms(scene, pairs) -> torch.Tensor:
                 if sign == -1 and contact.bodies[0].entity is contact.bodies[1].entity:
                     continue
                 total[k] += impulse * sign
-    force = torch.tensor(total).to(torch.float32) / scene.px.timestep  # to_tensor's float64 -> float32
-    return torch.linalg.norm(force, dim=-1)[None, :]
+    force = torch.from_numpy(total.astype(np.float32)) / scene.px.timestep  # to_tensor's float64 -> float32
+    norms = torch.linalg.norm(force, dim=-1)[None, :]
+    return norms.numpy() if native else norms
 
 
 def rand_rows(generators, shape, device=None) -> torch.Tensor:

@@ -1,7 +1,7 @@
 """The arm's numpy end-effector controller (mv_maniskill.robots.controllers) sets exactly what
 ManiSkill's own PDEEPosController sets, bit for bit, on the states of real episodes: the target pose,
 the IK's joint targets and the joints' drive targets, an unreachable target (IK failure) included;
-and its quaternion helpers equal ManiSkill's torch ones."""
+and the numpy pose arithmetic (mv_maniskill.npgeom) equals ManiSkill's torch one."""
 
 from __future__ import annotations
 
@@ -13,6 +13,7 @@ from mani_skill.utils.geometry import rotation_conversions as rc
 from mani_skill.utils.structs.pose import Pose
 
 import mv_maniskill  # noqa: F401  (registers the tasks)
+from mv_maniskill import npgeom as ng
 from mv_maniskill.robots import controllers as ctl
 from mv_maniskill.scripted import make_policy
 
@@ -65,11 +66,17 @@ def test_quaternion_helpers_equal_maniskills():
     q1[4:8] = torch.tensor([1.0, -0.0, 0.0, -0.0])
     p1, p2 = torch.rand(64, 3, generator=g) - 0.5, torch.rand(64, 3, generator=g) - 0.5
     n = {k: v.numpy() for k, v in dict(q1=q1, q2=q2, p1=p1, p2=p2).items()}
-    assert np.array_equal(ctl.quaternion_multiply(n["q1"], n["q2"]), rc.quaternion_multiply(q1, q2).numpy())
-    assert np.array_equal(ctl.quaternion_apply(n["q1"], n["p2"]), rc.quaternion_apply(q1, p2).numpy())
+    assert np.array_equal(ng.quaternion_multiply(n["q1"], n["q2"]), rc.quaternion_multiply(q1, q2).numpy())
+    assert np.array_equal(ng.quaternion_apply(n["q1"], n["p2"]), rc.quaternion_apply(q1, p2).numpy())
     a, b = Pose.create_from_pq(p1, q1), Pose.create_from_pq(p2, q2)
-    ip, iq = ctl.pose_inv(n["p1"], n["q1"])
+    ip, iq = ng.pose_inv(n["p1"], n["q1"])
     want = a.inv().raw_pose.numpy()
     assert np.concatenate([ip, iq], 1).tobytes() == want.tobytes()
-    mp, mq = ctl.pose_mul(n["p1"], n["q1"], n["p2"], n["q2"])
+    mp, mq = ng.pose_mul(n["p1"], n["q1"], n["p2"], n["q2"])
     assert np.concatenate([mp, mq], 1).tobytes() == (a * b).raw_pose.numpy().tobytes()
+    assert np.array_equal(ng.quaternion_to_matrix(n["q1"]), rc.quaternion_to_matrix(q1).numpy())
+    for k in (1, 2, 3, 7):  # the batch shapes of the success tests: one env, K objects
+        rot = torch.randn(1, 3, 3, generator=g)
+        pos = torch.randn(1, k, 3, generator=g)
+        want = torch.einsum("nij,nkj->nki", rot, pos).numpy()
+        assert ng.rotate_points(rot.numpy(), pos.numpy()).tobytes() == want.tobytes()

@@ -46,6 +46,17 @@ def test_batched_reads_equal_maniskills_own_bit_for_bit():
         for k, b in enumerate(u.blocks):
             assert torch.equal(lin[:, k], torch.linalg.norm(b.linear_velocity, axis=1))
             assert torch.equal(ang[:, k], torch.linalg.norm(b.angular_velocity, axis=1))
+        # the CPU backend's numpy reads and the numpy success tests give the tensors' numbers
+        assert np.array_equal(sc.actor_positions(objs, native=True), sc.actor_positions(objs).numpy())
+        assert np.array_equal(sc.actor_pose(u.fixture, native=True), u.fixture.pose.raw_pose.numpy())
+        assert np.array_equal(
+            u.released_and_still(u.blocks, native=True), u.released_and_still(u.blocks).numpy()
+        )
+        pos, raw = sc.actor_positions(u.blocks, native=True), sc.actor_pose(u.fixture, native=True)
+        rel = u._in_fixture_frame(pos, raw)
+        assert rel.tobytes() == u._in_fixture_frame(torch.from_numpy(pos), u.fixture.pose).numpy().tobytes()
+        assert np.array_equal(u.fixture_in_left_bin(raw), u.fixture_in_left_bin(u.fixture.pose).numpy())
+        assert np.array_equal(u.in_bin(pos, "left"), u.in_bin(torch.from_numpy(pos), "left").numpy())
         if term or trunc:
             break
     env.close()

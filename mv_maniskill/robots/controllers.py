@@ -4,9 +4,9 @@
 displacement in the root frame, applied to the tool's pose now, one Pinocchio IK a step) whose
 ``set_action`` on the CPU backend computes the same numbers without ManiSkill's torch pose objects:
 the tool's pose in the root frame, the target pose, the IK and the joint drive targets come out
-equal bit for bit (tests/test_controllers.py compares both on the same states), at a fraction of the
-cost (ManiSkill's version spends most of a state-mode step in about a hundred tiny torch calls of
-its quaternion arithmetic). Every other case (the GPU backend, a target-relative, interpolating,
+equal bit for bit (tests/test_controllers.py compares both on the same states; the arithmetic is
+:mod:`mv_maniskill.npgeom`), at a fraction of the cost (ManiSkill's version spends most of a
+state-mode step in about a hundred tiny torch calls of its quaternion arithmetic). Every other case (the GPU backend, a target-relative, interpolating,
 normalised or body-frame configuration) is ManiSkill's own code.
 """
 
@@ -18,43 +18,7 @@ import torch
 from mani_skill.agents.controllers.pd_ee_pose import PDEEPosController
 from mani_skill.utils.structs.pose import Pose
 
-_INVERT = np.array([1, -1, -1, -1], dtype=np.float32)
-"""rotation_conversions.quaternion_invert's factors."""
-
-
-def quaternion_raw_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N, 4) float32 products ``a b``: ManiSkill's ``quaternion_raw_multiply``, the same operations
-    in the same order in float32, so the same bits."""
-    aw, ax, ay, az = a[:, 0], a[:, 1], a[:, 2], a[:, 3]
-    bw, bx, by, bz = b[:, 0], b[:, 1], b[:, 2], b[:, 3]
-    ow = aw * bw - ax * bx - ay * by - az * bz
-    ox = aw * bx + ax * bw + ay * bz - az * by
-    oy = aw * by - ax * bz + ay * bw + az * bx
-    oz = aw * bz + ax * by - ay * bx + az * bw
-    return np.stack((ow, ox, oy, oz), -1)
-
-
-def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """ManiSkill's ``quaternion_multiply``: the product with a non-negative real part."""
-    ab = quaternion_raw_multiply(a, b)
-    return np.where(ab[:, 0:1] < 0, -ab, ab)
-
-
-def quaternion_apply(q: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """ManiSkill's ``quaternion_apply``: (N, 3) points ``p`` rotated by (N, 4) quaternions ``q``."""
-    pq = np.concatenate((np.zeros((len(p), 1), dtype=p.dtype), p), axis=1)
-    return quaternion_raw_multiply(quaternion_raw_multiply(q, pq), q * _INVERT)[:, 1:]
-
-
-def pose_inv(p: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """ManiSkill's ``Pose.inv`` of the pose ``(p, q)``, as ``(p, q)``."""
-    qi = np.concatenate((q[:, :1], -q[:, 1:]), axis=1)
-    return quaternion_apply(qi, -p), qi
-
-
-def pose_mul(p1, q1, p2, q2) -> tuple[np.ndarray, np.ndarray]:
-    """ManiSkill's ``Pose.__mul__`` of ``(p1, q1)`` and ``(p2, q2)`` (same batch size), as ``(p, q)``."""
-    return p1 + quaternion_apply(q1, p2), quaternion_multiply(q1, q2)
+from ..npgeom import pose_inv, pose_mul
 
 
 def _link_pq(link) -> tuple[np.ndarray, np.ndarray]:

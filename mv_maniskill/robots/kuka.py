@@ -162,10 +162,11 @@ class KukaIiwa14Gripper(BaseAgent):
         """(N,) bool: both fingers push on ``obj`` with at least ``min_force`` newtons."""
         return self.grasping([obj], min_force)[:, 0]
 
-    def grasping(self, objs, min_force: float = 0.5) -> torch.Tensor:
-        """(N, K) bool: :meth:`is_grasping` of each of ``objs``, from one pass over the contacts."""
+    def grasping(self, objs, min_force: float = 0.5, native: bool = False):
+        """(N, K) bool: :meth:`is_grasping` of each of ``objs``, from one pass over the contacts
+        (``native``: on the CPU backend a numpy array)."""
         from ..scene import contact_force_norms
 
         pairs = [(finger, obj) for obj in objs for finger in (self.finger1_link, self.finger2_link)]
-        f = contact_force_norms(self.scene, pairs).reshape(-1, len(objs), 2)
+        f = contact_force_norms(self.scene, pairs, native=native).reshape(-1, len(objs), 2)
         return (f[..., 0] >= min_force) & (f[..., 1] >= min_force)

@@ -52,16 +52,17 @@ def closeness(d: torch.Tensor, scale: float = 5.0) -> torch.Tensor:
     return 1 - torch.tanh(scale * d)
 
 
-def over_footprint(d: torch.Tensor, half: float) -> torch.Tensor:
+def over_footprint(d, half: float):
     """(...) bool: a point at offset ``d`` (..., 3) from a cube's centre lies over that cube of half
-    edge ``half`` (within its footprint in x and y)."""
-    return d[..., :2].abs().amax(dim=-1) < half
+    edge ``half`` (within its footprint in x and y). ``d`` a tensor or a numpy array (the success
+    tests' CPU path), the result of the same kind."""
+    return (abs(d[..., 0]) < half) & (abs(d[..., 1]) < half)
 
 
-def rests_on(d: torch.Tensor, half: float) -> torch.Tensor:
+def rests_on(d, half: float):
     """(...) bool: a cube whose centre is at offset ``d`` (..., 3) from a like cube's centre rests on
-    top of it (over its footprint, one edge higher to within :data:`STACK_TOL_Z`)."""
-    return ((d[..., 2] - 2 * half).abs() < STACK_TOL_Z) & over_footprint(d, half)
+    top of it (over its footprint, one edge higher to within :data:`STACK_TOL_Z`); tensor or numpy."""
+    return (abs(d[..., 2] - 2 * half) < STACK_TOL_Z) & over_footprint(d, half)
 
 
 def episode_draws(rngs, color_counts) -> tuple[np.ndarray, list[torch.Generator]]:
@@ -417,19 +418,28 @@ class MVBinEnv(BaseEnv):
     def bin_floor_z(self, name: str, env_idx: torch.Tensor) -> torch.Tensor:
         return self.bin_poses[name][env_idx, 2]
 
-    def in_bin(self, pos: torch.Tensor, name: str, margin: float = 0.0) -> torch.Tensor:
-        """(N,) or (N, K) bool: ``pos`` (N, 3) or (N, K, 3) lies inside the named bin's walls, above its floor."""
-        centre = self.bin_poses[name]
+    def in_bin(self, pos, name: str, margin: float = 0.0):
+        """(N,) or (N, K) bool: ``pos`` (N, 3) or (N, K, 3) lies inside the named bin's walls, above its
+        floor. ``pos`` a tensor, or a numpy array (then so is the result)."""
+        centre = self._like(self.bin_poses[name], pos)
         if pos.ndim == 3:
             centre = centre[:, None, :]
         d = pos - centre
-        inside = (d[..., :2].abs() <= sc.BIN_INNER / 2 - margin).all(dim=-1)
+        lim = sc.BIN_INNER / 2 - margin
+        inside = (abs(d[..., 0]) <= lim) & (abs(d[..., 1]) <= lim)
         return inside & (d[..., 2] > -0.005) & (d[..., 2] < sc.BIN_WALL_HEIGHT + 0.3)
 
-    def released_and_still(self, blocks: list[Actor]) -> torch.Tensor:
-        """(N, K) bool: each block is not held by the gripper and is at rest (a placed block has settled)."""
-        lin, ang = sc.actor_speeds(blocks)
-        return ~self.agent.grasping(blocks) & (lin <= 0.05) & (ang <= 1.0)  # Actor.is_static(0.05, 1.0)
+    @staticmethod
+    def _like(t: torch.Tensor, x):
+        """Tensor ``t`` as the kind of ``x``: a numpy view of it (CPU) when ``x`` is a numpy array."""
+        return t.numpy() if isinstance(x, np.ndarray) else t
+
+    def released_and_still(self, blocks: list[Actor], native: bool = False):
+        """(N, K) bool: each block is not held by the gripper and is at rest (a placed block has
+        settled). ``native``: on the CPU backend a numpy array."""
+        lin, ang = sc.actor_speeds(blocks, native=native)
+        held = self.agent.grasping(blocks, native=native)
+        return ~held & (lin <= 0.05) & (ang <= 1.0)  # Actor.is_static(0.05, 1.0)
 
     def on_top_of(self, block: Actor, half: float) -> torch.Tensor:
         """(N, 3) where a cube of half edge ``half`` rests centred on top of ``block`` (same size)."""
@@ -445,16 +455,18 @@ class MVBinEnv(BaseEnv):
     def stack_test(
         self, blocks: list[Actor], half: float, name: str = "left"
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """(:meth:`stacked_in_bin`, (N, K) bool: each block is in bin ``name``), from one read of the blocks."""
-        p = sc.actor_positions(blocks)  # (N, K, 3)
+        """(:meth:`stacked_in_bin`, (N, K) bool: each block is in bin ``name``), from one read of the
+        blocks (on the CPU backend in numpy: the same tests, without a torch call per comparison)."""
+        p = sc.actor_positions(blocks, native=True)  # (N, K, 3)
         inside = self.in_bin(p, name)
-        floor = self.bin_poses[name][:, None, 2]
-        on_floor = (p[..., 2] - floor - half).abs() < 0.01
+        floor = self._like(self.bin_poses[name], p)[:, None, 2]
+        on_floor = abs(p[..., 2] - floor - half) < 0.01
         d = p[:, None, :, :] - p[:, :, None, :]  # d[n, i, j] = p_j - p_i
         above = rests_on(d, half)
-        free = self.released_and_still(blocks)
+        free = self.released_and_still(blocks, native=True)
         pair = above & (inside & on_floor)[:, :, None] & (inside & free)[:, None, :]
-        return pair.flatten(1).any(dim=1), inside
+        stacked = pair.reshape(len(pair), -1).any(1)
+        return sc.as_tensor(stacked, self.device), sc.as_tensor(inside, self.device)
 
     # ------------------------------------------------------------------ observation
     def gripper_closed(self) -> torch.Tensor:
@@ -486,26 +498,41 @@ class MVBinEnv(BaseEnv):
 
     # ------------------------------------------------------------------ action, reward, termination
     def _paper_to_controller(self, action) -> torch.Tensor:
-        a = common.to_tensor(action, device=self.device).float()
+        cpu = not self.gpu_sim_enabled
+        if cpu:  # the same float32 arithmetic in numpy: a torch call costs more than these numbers
+            a = action.cpu().numpy() if isinstance(action, torch.Tensor) else np.asarray(action)
+            a = a.astype(np.float32)
+        else:
+            a = common.to_tensor(action, device=self.device).float()
         if a.ndim == 1:
             a = a[None]
         if a.shape[-1] != itf.ACTION_DIM:
             raise ValueError(
                 f"action must have {itf.ACTION_DIM} entries [dx, dy, dz, open, close, terminate], got shape {tuple(a.shape)}"
             )
-        if not torch.isfinite(a).all():
+        if not bool((np.isfinite(a) if cpu else torch.isfinite(a)).all()):
             raise ValueError(
                 "action contains NaN or inf; every entry of [dx, dy, dz, open, close, terminate] must be finite"
             )
         if self._action_bounds is None:  # made once: four tensors a step cost more than the clipping
-            self._action_bounds = tuple(
-                torch.tensor(v, device=self.device)
-                for v in (itf.ACTION_LOW, itf.ACTION_HIGH, sc.WORKSPACE_LOW, sc.WORKSPACE_HIGH)
-            )
-        low, high, lo, hi = self._action_bounds
-        a = torch.maximum(torch.minimum(a, high), low)
+            bounds = (itf.ACTION_LOW, itf.ACTION_HIGH, sc.WORKSPACE_LOW, sc.WORKSPACE_HIGH)
+            self._action_bounds = tuple(torch.tensor(v, device=self.device) for v in bounds)
+            self._action_bounds_np = tuple(np.array(v, dtype=np.float32) for v in bounds)
+        low, high, lo, hi = self._action_bounds_np if cpu else self._action_bounds
+        xp_max, xp_min = (np.maximum, np.minimum) if cpu else (torch.maximum, torch.minimum)
+        a = xp_max(xp_min(a, high), low)
         opn, cls, term = a[:, itf.OPEN] > 0.5, a[:, itf.CLOSE] > 0.5, a[:, itf.TERMINATE] > 0.5
         closed = self._paper_gripper_closed
+        if cpu:
+            closed = closed.numpy()
+            closed = np.where(opn & ~cls, False, np.where(cls & ~opn, True, closed))
+            self._paper_gripper_closed = torch.from_numpy(closed)
+            self._terminate_cmd = torch.from_numpy(term)
+            delta = a[:, :3] * self.max_step * (~term).astype(np.float32)[:, None]
+            tcp = sc.link_position(self.agent.tcp, native=True)
+            delta = np.maximum(np.minimum(tcp + delta, hi), lo) - tcp
+            grip = np.where(closed, np.float32(-1.0), np.float32(1.0))[:, None]
+            return torch.from_numpy(np.concatenate([delta, grip], axis=1))
         closed = torch.where(cls & ~opn, torch.ones_like(closed), closed)
         closed = torch.where(opn & ~cls, torch.zeros_like(closed), closed)
         self._paper_gripper_closed = closed

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import numpy as np
 import sapien
 import torch
 from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from mani_skill.utils.structs.actor import Actor
 from mani_skill.utils.structs.pose import Pose
 
+from .. import npgeom as ng
 from .. import scene as sc
 from .base import MVBinEnv
 from .registry import register_task
@@ -137,42 +139,54 @@ class MVInsertionEnv(MVBinEnv):
     def _block_positions(self) -> torch.Tensor:
         return sc.actor_positions(self.blocks)  # (N, 3, 3)
 
-    def _in_fixture_frame(self, pos: torch.Tensor, pose: Pose | None = None) -> torch.Tensor:
-        """(N, K, 3) positions ``pos`` (N, K, 3) in the frame of the fixture (at ``pose``, default its pose now)."""
+    def _in_fixture_frame(self, pos, pose=None):
+        """(N, K, 3) positions ``pos`` (N, K, 3) in the frame of the fixture (at ``pose``, default its
+        pose now). ``pos`` a tensor (``pose`` a Pose), or on the CPU backend a numpy array (``pose``
+        its raw (N, 7) array): the same numbers in numpy (:mod:`mv_maniskill.npgeom`)."""
+        if isinstance(pos, np.ndarray):
+            raw = sc.actor_pose(self.fixture, native=True) if pose is None else pose
+            ip, iq = ng.pose_inv(raw[:, :3], raw[:, 3:])
+            return ng.rotate_points(ng.quaternion_to_matrix(iq), pos) + ip[:, None, :]
         inv = (sc.actor_pose(self.fixture) if pose is None else pose).inv()
         rot = quaternion_to_matrix(inv.q)  # (N, 3, 3), as inv.to_transformation_matrix()[:, :3, :3]
         return torch.einsum("nij,nkj->nki", rot, pos) + inv.p[:, None, :]
 
-    def fixture_in_left_bin(self, pose: Pose | None = None) -> torch.Tensor:
-        """(N,) bool: the fixture (at ``pose``, default its pose now) stands upright on the left bin's
-        floor, inside its walls."""
+    def fixture_in_left_bin(self, pose=None):
+        """(N,) bool: the fixture (at ``pose``, default its pose now; a Pose, or on the CPU backend its
+        raw (N, 7) numpy array, then the result is numpy too) stands upright on the left bin's floor,
+        inside its walls."""
         pose = sc.actor_pose(self.fixture) if pose is None else pose
-        p = pose.p
-        rot = quaternion_to_matrix(pose.q)
+        if isinstance(pose, np.ndarray):
+            p, rot = pose[:, :3], ng.quaternion_to_matrix(pose[:, 3:])
+        else:
+            p, rot = pose.p, quaternion_to_matrix(pose.q)
         upright = rot[:, 2, 2] > 0.98  # the fixture's z axis within about 11 degrees of vertical
-        on_floor = (p[:, 2] - self.bin_poses["left"][:, 2]).abs() < 0.01
+        on_floor = abs(p[:, 2] - self._like(self.bin_poses["left"], p)[:, 2]) < 0.01
         return self.in_bin(p, "left") & upright & on_floor
 
     @staticmethod
-    def _seat_test(rel: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _seat_test(rel):
         """(N, K) bool each: a block at ``rel`` (N, K, 3), in the fixture's frame, is over the middle
-        slot (within the seat's tolerance in x and y), and is seated in it (also at the seat's height)."""
-        in_middle = (rel[..., 0].abs() < SEAT_TOL_XY) & (rel[..., 1].abs() < SEAT_TOL_XY)
-        return in_middle, in_middle & ((rel[..., 2] - SEAT_HEIGHT).abs() < SEAT_TOL_Z)
+        slot (within the seat's tolerance in x and y), and is seated in it (also at the seat's height).
+        Tensor or numpy."""
+        in_middle = (abs(rel[..., 0]) < SEAT_TOL_XY) & (abs(rel[..., 1]) < SEAT_TOL_XY)
+        return in_middle, in_middle & (abs(rel[..., 2] - SEAT_HEIGHT) < SEAT_TOL_Z)
 
     def evaluate(self) -> dict:
-        pose = sc.actor_pose(self.fixture)  # read once for the whole test
-        rel = self._in_fixture_frame(self._block_positions(), pose)
+        # read once for the whole test; on the CPU backend numpy arrays, the test in numpy
+        pose = sc.actor_pose(self.fixture, native=True)
+        rel = self._in_fixture_frame(sc.actor_positions(self.blocks, native=True), pose)
         in_middle, seated = self._seat_test(rel)
-        free = self.released_and_still(self.blocks)
+        free = self.released_and_still(self.blocks, native=True)
         fixture_ok = self.fixture_in_left_bin(pose)
-        block_seated = (seated & free).any(dim=1)
-        return dict(
+        block_seated = (seated & free).any(1)
+        out = dict(
             success=fixture_ok & block_seated,
             block_seated=block_seated,
-            block_above_middle_slot=in_middle.any(dim=1),
+            block_above_middle_slot=in_middle.any(1),
             fixture_in_left_bin=fixture_ok,
         )
+        return {k: sc.as_tensor(v, self.device) for k, v in out.items()}
 
     def compute_dense_reward(self, obs, action, info: dict) -> torch.Tensor:
         pos = self._block_positions()
