@@ -84,21 +84,34 @@ def build_block(
     return b.build(name=name)
 
 
-def set_actor_color(actor: Actor, colors: torch.Tensor, env_idx=None) -> None:
+def render_materials(actor: Actor) -> list[list]:
+    """The render materials of ``actor``, one list per sub-scene: what :func:`set_actor_color` colours
+    (looked up once, since a scene's actors keep their materials)."""
+    out = []
+    for obj in actor._objs:
+        comp = obj.find_component_by_type(sapien.render.RenderBodyComponent)
+        out.append(
+            [part.material for shape in comp.render_shapes for part in getattr(shape, "parts", [shape])]
+        )
+    return out
+
+
+def set_actor_color(actor: Actor, colors: torch.Tensor, env_idx=None, materials=None) -> None:
     """Set the base colour of every render shape of ``actor`` in the sub-scenes ``env_idx`` (default:
     all), ``colors``: (len(env_idx), 4), one row per env. ``actor`` must hold one render body per
     sub-scene (as :meth:`~mv_maniskill.tasks.base.MVBinEnv.build_blocks` builds it), since a shared
-    material would recolour every env at once.
+    material would recolour every env at once. ``materials``: :func:`render_materials` of ``actor``,
+    if known.
     """
-    objs = actor._objs if env_idx is None else [actor._objs[int(i)] for i in env_idx]
+    materials = render_materials(actor) if materials is None else materials
+    mats = materials if env_idx is None else [materials[int(i)] for i in env_idx]
     colors = (
         colors.cpu().numpy() if isinstance(colors, torch.Tensor) else np.asarray(colors, dtype=np.float32)
     )
-    for obj, c in zip(objs, colors, strict=True):
-        comp = obj.find_component_by_type(sapien.render.RenderBodyComponent)
-        for shape in comp.render_shapes:
-            for part in shape.parts if hasattr(shape, "parts") else [shape]:
-                part.material.base_color = c.tolist()
+    for ms, c in zip(mats, colors, strict=True):
+        c = c.tolist()
+        for m in ms:
+            m.base_color = c
 
 
 # --------------------------------------------------------------------------- reading the simulation
@@ -194,6 +207,26 @@ def contact_force_norms(scene, pairs, native: bool = False):
     force = torch.from_numpy(total.astype(np.float32)) / scene.px.timestep  # to_tensor's float64 -> float32
     norms = torch.linalg.norm(force, dim=-1)[None, :]
     return norms.numpy() if native else norms
+
+
+_IDENTITY_Q = np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32)
+
+
+def set_pose(obj, p, q=None) -> None:
+    """``obj.set_pose(Pose.create_from_pq(p, q))`` for an actor or articulation link (``q`` default
+    the identity): (b, 3) positions, (b, 4) or (4,) quaternions, tensors or numpy. On the CPU backend
+    each sub-scene's SAPIEN pose is set directly from the float32 numbers, as ManiSkill's setter does
+    after building its Pose (same poses, without the torch round trip)."""
+    if obj.scene.gpu_sim_enabled:
+        p, q = as_tensor(p, obj.device), None if q is None else as_tensor(q, obj.device)
+        obj.set_pose(Pose.create_from_pq(p=p, q=q))
+        return
+    p = p.cpu().numpy() if isinstance(p, torch.Tensor) else np.asarray(p)
+    q = _IDENTITY_Q if q is None else q.cpu().numpy() if isinstance(q, torch.Tensor) else np.asarray(q)
+    p, q = p.astype(np.float32, copy=False), q.astype(np.float32, copy=False)
+    q = np.broadcast_to(q, (len(p), 4))
+    for i, o in enumerate(obj._objs):
+        o.pose = sapien.Pose(p[i], q[i])
 
 
 def rand_rows(generators, shape, device=None) -> torch.Tensor:
@@ -318,7 +351,14 @@ def fallback_layout(half_sizes, margin: float = 0.01, wall_margin: float = WALL_
 
 def _draw_layout(bin_xy, half_sizes, lims, margin, tries, occupied, draw, rows):
     """One random layout for every row: (m, n, 2) positions and (m,) the first object that found no
-    spot in the row (-1 if none). A jammed row goes on drawing, so each row consumes the same numbers."""
+    spot in the row (-1 if none). A jammed row goes on drawing, so each row consumes the same numbers.
+    On the CPU the arithmetic after each draw runs in numpy (the same float32 numbers)."""
+    layout = _draw_layout_np if bin_xy.device.type == "cpu" else _draw_layout_torch
+    return layout(bin_xy, half_sizes, lims, margin, tries, occupied, draw, rows)
+
+
+def _draw_layout_torch(bin_xy, half_sizes, lims, margin, tries, occupied, draw, rows):
+    """:func:`_draw_layout` in torch (the GPU's)."""
     m = len(rows)
     placed = list(occupied)
     bad = torch.full((m,), -1, dtype=torch.long, device=bin_xy.device)
@@ -336,6 +376,31 @@ def _draw_layout(bin_xy, half_sizes, lims, margin, tries, occupied, draw, rows):
         placed.append((xy, h))
         out.append(xy)
     return torch.stack(out, dim=1), bad
+
+
+def _draw_layout_np(bin_xy, half_sizes, lims, margin, tries, occupied, draw, rows):
+    """:func:`_draw_layout` on CPU tensors, its arithmetic in numpy on x and y apart (the Chebyshev
+    gap as the larger of the two, which is what the torch max over them picks; argmax: the first
+    candidate that fits, or 0, as torch's)."""
+    m = len(rows)
+    centre = bin_xy.numpy()
+    placed = [(xy.numpy()[:, 0, None], xy.numpy()[:, 1, None], h) for xy, h in occupied]
+    bad = np.full((m,), -1, dtype=np.int64)
+    every = np.arange(m)
+    out = []
+    for j, (h, lim) in enumerate(zip(half_sizes, lims)):
+        u = draw(rows, tries).numpy()
+        cx = (u[..., 0] * 2 - 1) * lim + centre[:, 0, None]  # (m, tries)
+        cy = (u[..., 1] * 2 - 1) * lim + centre[:, 1, None]
+        ok = np.ones((m, tries), dtype=bool)
+        for x, y, ph in placed:
+            ok &= np.maximum(np.abs(cx - x), np.abs(cy - y)) >= h + ph + margin
+        bad = np.where((bad < 0) & ~ok.any(axis=1), j, bad)
+        first = ok.argmax(axis=1)
+        x, y = cx[every, first][:, None], cy[every, first][:, None]
+        placed.append((x, y, h))
+        out.append(np.concatenate([x, y], axis=1))
+    return torch.from_numpy(np.stack(out, axis=1)), torch.from_numpy(bad)
 
 
 def place_objects(
@@ -398,9 +463,11 @@ def place_objects(
             draw,
             rows,
         )
+        jammed = bad >= 0
+        if every and not bool(jammed.any()):  # the usual case: the first layout is every row's result
+            return Placement(got, layouts + 1, fell)
         xy[rows] = got
         layouts[rows] += 1
-        jammed = bad >= 0
         if not bool(jammed.any()):
             return Placement(xy, layouts, fell)
         rows, bad = rows[jammed], bad[jammed]

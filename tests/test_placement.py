@@ -196,3 +196,24 @@ def test_a_reset_that_keeps_jamming_falls_back_and_info_counts_it(task, grid, bl
         assert info["placement_fallback"].tolist() == [False] and info["placement_fallbacks"].tolist() == [2]
     finally:
         env.close()
+
+
+@pytest.mark.parametrize(
+    "half_sizes, margin, tries", [([0.025] * 3, 0.01, 256), ([0.019] * 6, 0.005, 256), ([0.03] * 12, 0.01, 4)]
+)
+def test_numpy_layout_equals_the_torch_one(half_sizes, margin, tries):
+    """The CPU's numpy layout gives the torch layout's positions and jams bit for bit (the last
+    setting jams often: 12 blocks, 4 tries each), each drawing the same numbers."""
+    lims = sc._object_limits(half_sizes, sc.WALL_MARGIN)
+    xy, rows = bins(), torch.arange(B)
+    occupied = [(xy + 0.05, 0.02)]
+    got = sc._draw_layout_np(
+        xy, half_sizes, lims, margin, tries, occupied, sc.per_row_draw(generators(range(B))), rows
+    )
+    want = sc._draw_layout_torch(
+        xy, half_sizes, lims, margin, tries, occupied, sc.per_row_draw(generators(range(B))), rows
+    )
+    assert got[0].dtype == want[0].dtype and got[0].numpy().tobytes() == want[0].numpy().tobytes()
+    assert torch.equal(got[1], want[1])
+    if len(half_sizes) == 12:
+        assert (want[1] >= 0).any()  # some rows jammed, and their jam index matched

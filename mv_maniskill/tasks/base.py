@@ -225,6 +225,7 @@ class MVBinEnv(BaseEnv):
 
     def _load_scene(self, options: dict):
         self._recolorable = []  # rebuilt with the scene (a reconfiguration builds new blocks)
+        self._recolor_materials = []  # their render materials, per block and sub-scene
         self.floor = sc.build_floor(self.scene)
         self.bins = {name: sc.build_bin(self.scene, name) for name in ("left", "right")}
         self.camera_mounts = {name: sc.build_camera_mount(self.scene, name) for name in self.cameras}
@@ -246,6 +247,7 @@ class MVBinEnv(BaseEnv):
                 parts.append(sc.build_block(self.scene, f"{prefix}{k}-{i}", half, c, index=k, scene_idxs=[i]))
             blocks.append(Actor.merge(parts, name=f"{prefix}{k}"))
         self._recolorable = self._recolorable + [(b, colors) for b in blocks]
+        self._recolor_materials = self._recolor_materials + [sc.render_materials(b) for b in blocks]
         return blocks
 
     # ------------------------------------------------------------------ episodes
@@ -267,7 +269,7 @@ class MVBinEnv(BaseEnv):
         if self._home_qpos is None:
             self._home_qpos = torch.tensor(self.agent.keyframes["home"].qpos, dtype=torch.float32)
         self.agent.robot.set_qpos(self._home_qpos.expand(b, -1))
-        self.agent.robot.set_pose(Pose.create_from_pq(p=torch.zeros(b, 3)))
+        sc.set_pose(self.agent.robot.root, np.zeros((b, 3), dtype=np.float32))  # robot.set_pose's own path
         # every random number of the episode comes from the env's own generator (episode_draws):
         # not from torch's global RNG, which ManiSkill seeds from env 0's episode seed alone
         recolorable = getattr(self, "_recolorable", [])
@@ -283,7 +285,7 @@ class MVBinEnv(BaseEnv):
         for name, actor in self.bins.items():
             p = torch.tensor(sc.BIN_CENTERS[name]) + sc.sample_bin_offsets(b, self.bin_noise, gens)
             self.bin_poses[name][env_idx] = p
-            actor.set_pose(Pose.create_from_pq(p=p))
+            sc.set_pose(actor, p)
         # cameras: uniform noise (std camera_noise) on eye, target and up
         if not hasattr(self, "camera_params"):
             self.camera_params = self._nominal_cameras.expand(self.num_envs, -1, -1).clone()
@@ -308,8 +310,9 @@ class MVBinEnv(BaseEnv):
         if self.block_color_idx is None or self.block_color_idx.shape[1] != len(recolorable):
             self.block_color_idx = torch.zeros(self.num_envs, len(recolorable), dtype=torch.long)
         self.block_color_idx[env_idx] = torch.as_tensor(picks, device=self.device)
-        for k, (actor, colors) in enumerate(recolorable):
-            sc.set_actor_color(actor, np.asarray(colors, dtype=np.float32)[picks[:, k]], env_idx)
+        materials = getattr(self, "_recolor_materials", [None] * len(recolorable))
+        for k, ((actor, colors), mats) in enumerate(zip(recolorable, materials)):
+            sc.set_actor_color(actor, np.asarray(colors, dtype=np.float32)[picks[:, k]], env_idx, mats)
         if self._paper_gripper_closed is None:
             self._paper_gripper_closed = torch.zeros(self.num_envs, dtype=torch.bool)
             self._terminate_cmd = torch.zeros(self.num_envs, dtype=torch.bool)

@@ -7,7 +7,6 @@ import sapien
 import torch
 from mani_skill.utils.geometry.rotation_conversions import quaternion_to_matrix
 from mani_skill.utils.structs.actor import Actor
-from mani_skill.utils.structs.pose import Pose
 
 from .. import npgeom as ng
 from .. import scene as sc
@@ -126,12 +125,12 @@ class MVInsertionEnv(MVBinEnv):
         xy = self.place_blocks("right", env_idx, [HALF] * NUM_BLOCKS)
         z = self.bin_floor_z("right", env_idx)[:, None] + HALF
         for k, actor in enumerate(self.blocks):
-            actor.set_pose(Pose.create_from_pq(p=torch.cat([xy[:, k], z], dim=1), q=q))
+            sc.set_pose(actor, torch.cat([xy[:, k], z], dim=1), q)
         lim = torch.tensor(FIXTURE_HALF)
         lim = sc.BIN_INNER / 2 - lim - FIXTURE_WALL_GAP
         fxy = self.bin_xy("left", env_idx) + (self.episode_rand(env_idx, 2) * 2 - 1) * lim
         fz = self.bin_floor_z("left", env_idx)[:, None]
-        self.fixture.set_pose(Pose.create_from_pq(p=torch.cat([fxy, fz], dim=1), q=q))
+        sc.set_pose(self.fixture, torch.cat([fxy, fz], dim=1), q)
         self.fixture.set_linear_velocity(torch.zeros(b, 3))
         self.fixture.set_angular_velocity(torch.zeros(b, 3))
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import torch
-from mani_skill.utils.structs.pose import Pose
 
 from .. import scene as sc
 from .base import MVBinEnv
@@ -43,9 +42,7 @@ class MVStackLargeEnv(MVBinEnv):
         for actor, bin_name in ((self.right_block, "right"), (self.left_block, "left")):
             xy = self.place_blocks(bin_name, env_idx, [HALF])[:, 0]
             z = self.bin_floor_z(bin_name, env_idx)[:, None] + HALF
-            actor.set_pose(
-                Pose.create_from_pq(p=torch.cat([xy, z], dim=1), q=torch.tensor([1.0, 0, 0, 0]).expand(b, 4))
-            )
+            sc.set_pose(actor, torch.cat([xy, z], dim=1), torch.tensor([1.0, 0, 0, 0]).expand(b, 4))
 
     def evaluate(self) -> dict:
         stacked, inside = self.stack_test(self.blocks, HALF, "left")  # blocks: [right_block, left_block]

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import torch
-from mani_skill.utils.structs.pose import Pose
 
 from .. import scene as sc
 from .base import MVBinEnv
@@ -66,7 +65,7 @@ class MVStackSmallEnv(MVBinEnv):
         ):
             z = self.bin_floor_z(bin_name, env_idx)[:, None] + HALF
             for k, actor in enumerate(actors):
-                actor.set_pose(Pose.create_from_pq(p=torch.cat([xy[:, k], z], dim=1), q=q))
+                sc.set_pose(actor, torch.cat([xy[:, k], z], dim=1), q)
 
     def _right_positions(self) -> torch.Tensor:
         return sc.actor_positions(self.right_blocks)  # (N, 6, 3)
