@@ -1,7 +1,8 @@
-"""The arm's numpy end-effector controller (mv_maniskill.robots.controllers) sets exactly what
-ManiSkill's own PDEEPosController sets, bit for bit, on the states of real episodes: the target pose,
-the IK's joint targets and the joints' drive targets, an unreachable target (IK failure) included;
-and the numpy pose arithmetic (mv_maniskill.npgeom) equals ManiSkill's torch one."""
+"""The arm's and the gripper's numpy controllers (mv_maniskill.robots.controllers) set exactly what
+ManiSkill's own PDEEPosController and PDJointPosMimicController set, bit for bit, on the states of
+real episodes: the target pose, the IK's joint targets and the joints' drive targets, an unreachable
+target (IK failure) included; and the numpy pose arithmetic (mv_maniskill.npgeom) equals
+ManiSkill's torch one."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 from mani_skill.agents.controllers.pd_ee_pose import PDEEPosController
+from mani_skill.agents.controllers.pd_joint_pos import PDJointPosMimicController
 from mani_skill.utils.geometry import rotation_conversions as rc
 from mani_skill.utils.structs.pose import Pose
 
@@ -20,8 +22,9 @@ from mv_maniskill.scripted import make_policy
 
 def _set(ctrl, action: torch.Tensor, impl) -> dict[str, np.ndarray]:
     impl(ctrl, action)
+    pose = getattr(ctrl, "_target_pose", None)
     return dict(
-        target_pose=ctrl._target_pose.raw_pose.numpy().copy(),
+        target_pose=pose.raw_pose.numpy().copy() if pose is not None else np.zeros(0),
         target_qpos=ctrl._target_qpos.numpy().copy(),
         start_qpos=ctrl._start_qpos.numpy().copy(),
         drive=np.concatenate([j._objs[0].drive_target for j in ctrl.joints]),
@@ -31,8 +34,8 @@ def _set(ctrl, action: torch.Tensor, impl) -> dict[str, np.ndarray]:
 def test_numpy_controller_sets_what_maniskills_sets():
     env = gym.make("MVStackLarge-v1", obs_mode="state")
     u = env.unwrapped
-    ctrl = u.agent.controller.controllers["arm"]
-    assert isinstance(ctrl, ctl.NumpyEEPosController)
+    ctrl, grip = u.agent.controller.controllers["arm"], u.agent.controller.controllers["gripper"]
+    assert isinstance(ctrl, ctl.NumpyEEPosController) and isinstance(grip, ctl.NumpyMimicController)
     policy = make_policy("MVStackLarge-v1", "demo", seed=3)
     rng = np.random.default_rng(0)
     compared = failed = 0
@@ -51,6 +54,12 @@ def test_numpy_controller_sets_what_maniskills_sets():
                         assert want[k].tobytes() == got[k].tobytes(), (k, step, a)
                     compared += 1
                     failed += bool(np.array_equal(want["target_qpos"], want["start_qpos"]))
+                for g in (-1.0, 1.0, float(rng.uniform(-1.5, 1.5))):  # the gripper: closed, open, any
+                    g = torch.tensor([[g]])
+                    want = _set(grip, g, PDJointPosMimicController.set_action)
+                    got = _set(grip, g, ctl.NumpyMimicController.set_action)
+                    for k in ("target_qpos", "start_qpos", "drive"):
+                        assert want[k].tobytes() == got[k].tobytes(), (k, step, g)
                 _, _, term, trunc, _ = env.step(policy.act(env)[0])
                 if term or trunc:
                     break

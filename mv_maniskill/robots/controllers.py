@@ -1,4 +1,4 @@
-"""ManiSkill's end-effector position controller with its CPU step in numpy.
+"""ManiSkill's end-effector position and gripper controllers with their CPU step in numpy.
 
 :class:`NumpyEEPosController` is ManiSkill's ``PDEEPosController`` (``pd_ee_delta_pos``: a tool
 displacement in the root frame, applied to the tool's pose now, one Pinocchio IK a step) whose
@@ -6,8 +6,10 @@ displacement in the root frame, applied to the tool's pose now, one Pinocchio IK
 the tool's pose in the root frame, the target pose, the IK and the joint drive targets come out
 equal bit for bit (tests/test_controllers.py compares both on the same states; the arithmetic is
 :mod:`mv_maniskill.npgeom`), at a fraction of the cost (ManiSkill's version spends most of a
-state-mode step in about a hundred tiny torch calls of its quaternion arithmetic). Every other case (the GPU backend, a target-relative, interpolating,
-normalised or body-frame configuration) is ManiSkill's own code.
+state-mode step in about a hundred tiny torch calls of its quaternion arithmetic).
+:class:`NumpyMimicController` does the same for the gripper's controller. Every other case (the GPU
+backend, a target-relative, interpolating, normalised or body-frame configuration) is ManiSkill's
+own code.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numpy as np
 import sapien
 import torch
 from mani_skill.agents.controllers.pd_ee_pose import PDEEPosController
+from mani_skill.agents.controllers.pd_joint_pos import PDJointPosMimicController
 from mani_skill.utils.structs.pose import Pose
 
 from ..npgeom import pose_inv, pose_mul
@@ -84,5 +87,45 @@ class NumpyEEPosController(PDEEPosController):
         else:
             target = qpos[None, active]
             self._target_qpos = self._start_qpos
+        for i, joint in enumerate(self.joints):
+            joint._objs[0].drive_target = target[0, i : i + 1]
+
+
+class NumpyMimicController(PDJointPosMimicController):
+    """ManiSkill's ``PDJointPosMimicController`` (the gripper: one normalised finger target, the other
+    finger mimicking it) whose CPU ``set_action`` computes the same targets in numpy: the clip and
+    scale of the action (``gym_utils.clip_and_scale_action``), the mimic joints' ``q * multiplier +
+    offset`` written into the same target tensor, and the drive targets, bit for bit. Other
+    configurations and the GPU backend use ManiSkill's code."""
+
+    def _numpy_step(self) -> bool:
+        c = self.config
+        return not self.scene.gpu_sim_enabled and not c.use_delta and not c.interpolate
+
+    def set_action(self, action):
+        if not self._numpy_step() or self._target_qpos is None:
+            return super().set_action(action)
+        if not hasattr(self, "_np_consts"):
+            self._np_consts = (
+                self.active_joint_indices.cpu().numpy(),
+                self.control_joint_indices.cpu().numpy(),
+                self.mimic_joint_indices.cpu().numpy(),
+                self.mimic_control_joint_indices.cpu().numpy(),
+                self._multiplier.cpu().numpy()[None, :],
+                self._offset.cpu().numpy()[None, :],
+            )
+        active, control, mimic, mimic_control, mult, off = self._np_consts
+        n = self.scene.num_envs
+        dim = self.action_space.shape[1] if n > 1 else self.action_space.shape[0]
+        assert action.shape == (n, dim), (action.shape, dim)  # ManiSkill's _preprocess_action check
+        a = action.cpu().numpy() if isinstance(action, torch.Tensor) else np.asarray(action, np.float32)
+        if self._normalize_action:
+            low, high = self.action_space_low.numpy(), self.action_space_high.numpy()
+            a = 0.5 * (high + low) + 0.5 * (high - low) * np.clip(a, -1, 1)
+        self._step = 0
+        self._start_qpos = torch.from_numpy(self.articulation._objs[0].qpos[None, active])
+        target = self._target_qpos.numpy()  # written in place, as ManiSkill does
+        target[:, control] = a
+        target[:, mimic] = target[:, mimic_control] * mult + off
         for i, joint in enumerate(self.joints):
             joint._objs[0].drive_target = target[0, i : i + 1]

@@ -18,7 +18,7 @@ from mani_skill.agents.controllers import (
 from mani_skill.agents.registration import register_agent
 from mani_skill.utils import sapien_utils
 
-from .controllers import NumpyEEPosController
+from .controllers import NumpyEEPosController, NumpyMimicController
 from .kuka_urdf import FINGER_TRAVEL, FLANGE_OFFSET, JOINTS, TCP_OFFSET, URDF_PATH
 
 SHOULDER_HEIGHT = JOINTS[0][1] + JOINTS[1][1]  # base -> joint 2: 0.36 m
@@ -123,6 +123,7 @@ class KukaIiwa14Gripper(BaseAgent):
             force_limit=self.gripper_force_limit,
             mimic={"gripper_right_finger_joint": {"joint": "gripper_left_finger_joint"}},
         )
+        gripper.controller_cls = NumpyMimicController  # the same targets bit for bit (controllers.py)
         return deepcopy_dict(
             dict(
                 pd_joint_pos=dict(arm=arm_pd_joint_pos, gripper=gripper),
