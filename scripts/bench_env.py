@@ -15,7 +15,7 @@ reported with the new/old ratio. Stock StackCube-v1 and PegInsertionSide-v1 run 
 ``--profile`` adds a cProfile of each task's steps and resets (one repeat), split into its parts
 (controller, physics, evaluate, observation, episode initialisation, ...). Run on one core:
 
-    LP_NUM_THREADS=1 taskset -c 0 .venv/bin/python scripts/bench_env.py --state --compare /tmp/base61 --profile
+    LP_NUM_THREADS=1 taskset -c 0 .venv/bin/python scripts/bench_env.py --state --compare /tmp/base --profile
 """
 
 from __future__ import annotations
@@ -94,7 +94,7 @@ STEP_PARTS = (
     # (label, file suffix, function name): cumulative time of that function per step
     ("whole step (profiled)", "mani_skill/envs/sapien_env.py", "step"),
     ("  paper action -> controller action", "mv_maniskill/tasks/base.py", "_paper_to_controller"),
-    ("  controller set_action (ManiSkill, IK)", "mani_skill/agents/base_agent.py", "set_action"),
+    ("  controller set_action (arm IK, gripper)", "mani_skill/agents/base_agent.py", "set_action"),
     ("  agent.before_simulation_step x10", "mani_skill/agents/base_agent.py", "before_simulation_step"),
     ("  physics: scene.step x10", "mani_skill/envs/scene.py", "step"),
     ("  get_info (evaluate)", "mani_skill/envs/sapien_env.py", "get_info"),
@@ -104,6 +104,7 @@ STEP_PARTS = (
 )
 RESET_PARTS = (
     ("whole reset (profiled)", "mani_skill/envs/sapien_env.py", "reset"),
+    ("  main RNG (ManiSkill)", "mani_skill/envs/sapien_env.py", "_set_main_rng"),
     ("  episode RNGs (ManiSkill)", "mani_skill/envs/sapien_env.py", "_set_episode_rng"),
     ("  torch.manual_seed (ManiSkill)", "torch/random.py", "manual_seed"),
     ("  clear velocities (ManiSkill)", "mani_skill/envs/sapien_env.py", "_clear_sim_state"),
