@@ -18,6 +18,7 @@ from mani_skill.agents.controllers import (
 from mani_skill.agents.registration import register_agent
 from mani_skill.utils import sapien_utils
 
+from .controllers import NumpyEEPosController, NumpyMimicController
 from .kuka_urdf import FINGER_TRAVEL, FLANGE_OFFSET, JOINTS, TCP_OFFSET, URDF_PATH
 
 SHOULDER_HEIGHT = JOINTS[0][1] + JOINTS[1][1]  # base -> joint 2: 0.36 m
@@ -111,6 +112,8 @@ class KukaIiwa14Gripper(BaseAgent):
         )
         arm_pd_ee_target_delta_pos = deepcopy(arm_pd_ee_delta_pos)
         arm_pd_ee_target_delta_pos.use_target = True
+        # ManiSkill's controller, its CPU step in numpy: the same targets bit for bit (controllers.py)
+        arm_pd_ee_delta_pos.controller_cls = NumpyEEPosController
         gripper = PDJointPosMimicControllerConfig(
             self.gripper_joint_names,
             lower=self.gripper_closed_target,
@@ -120,6 +123,7 @@ class KukaIiwa14Gripper(BaseAgent):
             force_limit=self.gripper_force_limit,
             mimic={"gripper_right_finger_joint": {"joint": "gripper_left_finger_joint"}},
         )
+        gripper.controller_cls = NumpyMimicController  # the same targets bit for bit (controllers.py)
         return deepcopy_dict(
             dict(
                 pd_joint_pos=dict(arm=arm_pd_joint_pos, gripper=gripper),
@@ -159,10 +163,11 @@ class KukaIiwa14Gripper(BaseAgent):
         """(N,) bool: both fingers push on ``obj`` with at least ``min_force`` newtons."""
         return self.grasping([obj], min_force)[:, 0]
 
-    def grasping(self, objs, min_force: float = 0.5) -> torch.Tensor:
-        """(N, K) bool: :meth:`is_grasping` of each of ``objs``, from one pass over the contacts."""
+    def grasping(self, objs, min_force: float = 0.5, native: bool = False):
+        """(N, K) bool: :meth:`is_grasping` of each of ``objs``, from one pass over the contacts
+        (``native``: on the CPU backend a numpy array)."""
         from ..scene import contact_force_norms
 
         pairs = [(finger, obj) for obj in objs for finger in (self.finger1_link, self.finger2_link)]
-        f = contact_force_norms(self.scene, pairs).reshape(-1, len(objs), 2)
+        f = contact_force_norms(self.scene, pairs, native=native).reshape(-1, len(objs), 2)
         return (f[..., 0] >= min_force) & (f[..., 1] >= min_force)
