@@ -278,7 +278,7 @@ def test_gymnasium_check_env():
         (dict(bin_noise=float("nan")), "bin_noise must be"),
         (dict(resolution=0), "resolution must be an integer from 8 to 1024"),
         (dict(resolution=64.5), "resolution must be an integer"),
-        (dict(control_mode="pd_joint_pos"), "paper's action needs"),
+        (dict(control_mode="pd_joint_pos", paper_action=True), "paper's action needs"),
     ],
 )
 def test_bad_options_give_clear_errors(kwargs, match):

@@ -69,6 +69,26 @@ def test_pd_joint_pos_reaches_the_target():
     env.close()
 
 
+def test_pd_joint_delta_pos_moves_a_joint_by_a_tenth_of_a_radian_per_unit_as_maniskill_baselines_act():
+    # ManiSkill's SAC and PPO baselines pass control_mode="pd_joint_delta_pos" and nothing else: the
+    # task then takes that controller's own action, 7 joint moves in [-1, 1] (0.1 rad each) + gripper
+    env = gym.make(TASK, obs_mode="state", control_mode="pd_joint_delta_pos")
+    u = env.unwrapped
+    assert not u.paper_action and env.action_space.shape == (8,)
+    assert env.action_space.low.min() == -1.0 and env.action_space.high.max() == 1.0
+    env.reset(seed=0)
+    q0 = u.agent.robot.get_qpos()[0, :7].clone()
+    action = torch.zeros(8)
+    action[0], action[3], action[7] = 0.5, -0.3, 1.0
+    env.step(action)
+    moved = (u.agent.robot.get_qpos()[0, :7] - q0).numpy()
+    np.testing.assert_allclose(moved, [0.05, 0, 0, -0.03, 0, 0, 0], atol=1e-3)  # within one step
+    env.close()
+    # unset, paper_action follows the control mode: the paper's 6 numbers with the paper's mode
+    assert gym.make(TASK, obs_mode="state").action_space.shape == (6,)
+    assert gym.make(TASK, obs_mode="state", control_mode="pd_joint_pos").action_space.shape == (8,)
+
+
 def test_gripper_holds_a_5cm_cube_while_the_arm_moves():
     env = gym.make(TASK, obs_mode="state")
     env.reset(seed=4)

@@ -51,7 +51,9 @@ HOME_TCP = (0.5, 0.35)
 class KukaIiwa14Gripper(BaseAgent):
     """iiwa14-like 7-DoF arm (primitive shapes) with a two-finger prismatic gripper.
 
-    Control modes: ``pd_joint_pos`` (7 arm joint targets + gripper), ``pd_ee_delta_pos`` (3-D tool
+    Control modes: ``pd_joint_pos`` (7 arm joint targets + gripper), ``pd_joint_delta_pos`` (7 joint
+    moves in ``[-1, 1]``, up to 0.1 rad, + gripper: what ManiSkill's SAC and PPO baselines act in),
+    ``pd_ee_delta_pos`` (3-D tool
     displacement in metres, at most 0.1 per axis, in the robot base frame + gripper), ``pd_ee_target_delta_pos`` (the same, accumulated
     on the previous target). The gripper action in ``[-1, 1]`` maps to finger targets from slightly
     past closed (-1) to fully open (+1), so a grasp keeps squeezing.
@@ -99,6 +101,16 @@ class KukaIiwa14Gripper(BaseAgent):
             force_limit=self.arm_force_limit,
             normalize_action=False,
         )
+        # ManiSkill's baselines (SAC, PPO) act in joint deltas: up to 0.1 rad a step, the action in [-1, 1]
+        arm_pd_joint_delta_pos = PDJointPosControllerConfig(
+            self.arm_joint_names,
+            lower=-0.1,
+            upper=0.1,
+            stiffness=self.arm_stiffness,
+            damping=self.arm_damping,
+            force_limit=self.arm_force_limit,
+            use_delta=True,
+        )
         arm_pd_ee_delta_pos = PDEEPosControllerConfig(
             joint_names=self.arm_joint_names,
             pos_lower=-0.1,
@@ -127,6 +139,7 @@ class KukaIiwa14Gripper(BaseAgent):
         return deepcopy_dict(
             dict(
                 pd_joint_pos=dict(arm=arm_pd_joint_pos, gripper=gripper),
+                pd_joint_delta_pos=dict(arm=arm_pd_joint_delta_pos, gripper=gripper),
                 pd_ee_delta_pos=dict(arm=arm_pd_ee_delta_pos, gripper=gripper),
                 pd_ee_target_delta_pos=dict(arm=arm_pd_ee_target_delta_pos, gripper=gripper),
             )

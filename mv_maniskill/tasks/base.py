@@ -97,8 +97,10 @@ class MVBinEnv(BaseEnv):
       position, look-at point and up vector (nine numbers per camera); default 0.01 as in the paper;
     - ``bin_noise``: scale of the bin position noise (1.0 = the paper's ±0.025, ±0.05, ±0.05 m);
     - ``resolution``: camera width = height in pixels (default 64);
-    - ``paper_action``: use the paper's action (see :mod:`mv_maniskill.interface`); default True, needs
-      ``control_mode="pd_ee_delta_pos"``; with False the robot controller's own action is used;
+    - ``paper_action``: use the paper's action (see :mod:`mv_maniskill.interface`), which needs
+      ``control_mode="pd_ee_delta_pos"`` (the default); with False the robot controller's own action
+      is used. Unset, it follows the control mode: another mode named (``pd_joint_delta_pos``, as
+      ManiSkill's baselines pass) gets that controller's own action, as in ManiSkill's tasks;
     - ``step_penalty`` (default :data:`mv_maniskill.interface.DEFAULT_STEP_PENALTY`) and ``max_step``
       (metres per unit of displacement action, default 0.1);
     - ``reward_mode``: ``"sparse"`` (default, the paper's reward: :meth:`compute_sparse_reward`),
@@ -119,7 +121,7 @@ class MVBinEnv(BaseEnv):
         camera_noise: float = 0.01,
         bin_noise: float = 1.0,
         resolution: int = 64,
-        paper_action: bool = True,
+        paper_action: bool | None = None,
         step_penalty: float = itf.DEFAULT_STEP_PENALTY,
         max_step: float = itf.DEFAULT_MAX_STEP,
         control_mode: str | None = "pd_ee_delta_pos",
@@ -146,9 +148,11 @@ class MVBinEnv(BaseEnv):
             raise ValueError(f"max_step must be in (0, 0.1] metres, got {max_step!r}")
         if not isinstance(resolution, (int, np.integer)) or not 8 <= resolution <= 1024:
             raise ValueError(f"resolution must be an integer from 8 to 1024 pixels, got {resolution!r}")
+        if paper_action is None:
+            paper_action = control_mode == "pd_ee_delta_pos"
         if paper_action and control_mode != "pd_ee_delta_pos":
             raise ValueError(
-                f"the paper's action needs control_mode='pd_ee_delta_pos', got {control_mode!r}; pass paper_action=False for other modes"
+                f"the paper's action needs control_mode='pd_ee_delta_pos', got {control_mode!r}; leave paper_action unset (or False) for other modes"
             )
         self.camera_noise = float(camera_noise)
         self.bin_noise = float(bin_noise)

@@ -196,13 +196,13 @@ def measure_state(task: str, steps: int, resets: int, profile: bool = False) -> 
     return out
 
 
-CONTROL_MODES = ("pd_ee_delta_pos", "pd_ee_target_delta_pos", "pd_joint_pos")
+CONTROL_MODES = ("pd_ee_delta_pos", "pd_ee_target_delta_pos", "pd_joint_pos", "pd_joint_delta_pos")
 
 
 def measure_control_modes(steps: int, task: str = "MVStackLarge-v1") -> dict[str, float]:
     """ms per state-mode step of ``task`` with the robot's own action (``paper_action=False``) in each
     of ManiSkill's control modes the arm offers: the end-effector delta (the paper action's, one
-    Pinocchio IK a step), the same on the previous target, and joint targets (no IK). Still actions:
+    Pinocchio IK a step), the same on the previous target, joint targets and joint moves (no IK). Still actions:
     zero displacement, or the home joint angles; the gripper open."""
     import torch
     from mani_skill.utils.wrappers.gymnasium import CPUGymWrapper
