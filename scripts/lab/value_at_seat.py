@@ -54,7 +54,7 @@ def alignment_mm(state: np.ndarray) -> np.ndarray:
     return np.abs(held[:, :2] - fixture[:, :2]).max(axis=1) * 1000
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--run", type=Path, required=True)
     p.add_argument("--demos", type=Path, required=True, help="state episode folder the run never trained on")
@@ -62,12 +62,12 @@ def main() -> None:
     p.add_argument("--cem-samples", type=int, default=None)
     p.add_argument("--cem-iterations", type=int, default=None)
     p.add_argument("--cem-min-std", type=float, default=None)
-    args = p.parse_args()
+    args = p.parse_args(argv)
     torch.set_num_threads(1)
     cfg, qnet, _, steps = load_run(args.run)
     qnet.eval()
     cem = acting_cem(cfg, args.cem_samples, args.cem_iterations, args.cem_min_std)
-    gamma = cfg.learner.gamma
+    gamma = cfg.gamma
     rows: dict[int, list[dict]] = {k: [] for k in range(1, args.back + 1)}
     g = torch.Generator().manual_seed(0)
     episodes = list(EpisodeDir(args.demos))
