@@ -348,14 +348,16 @@ class StateMLPFineEncoder(StateMLPEncoder):
         s = len(FINE_SCALES)  # input_width = D + s (D - 4) / 2
         return (2 * input_width + 4 * s) // (2 + s)
 
+    def fine(self, offsets: Tensor) -> Tensor:
+        """(B, O S): ``tanh(offset / s)`` of every offset (B, O) for each scale ``s`` of FINE_SCALES."""
+        return torch.tanh(offsets[:, None, :] * self.inv_scales[:, None]).flatten(1)
+
     def features(self, state: Tensor) -> Tensor:
         """(B, D + 2R): the scaled state and its fine offsets."""
-        rel = state[:, -self.num_offsets :]
-        fine = torch.tanh(rel[:, None, :] * self.inv_scales[:, None]).flatten(1)
-        return torch.cat([state * self.STATE_SCALE, fine], 1)
+        return torch.cat([state * self.STATE_SCALE, self.fine(state[:, -self.num_offsets :])], 1)
 
 
-class StateMLPRelEncoder(StateMLPEncoder):
+class StateMLPRelEncoder(StateMLPFineEncoder):
     """``state_mlp_rel``: ``state_mlp`` on what a task's success depends on, the positions of things
     relative to each other, with no absolute x-y: the gripper bit, the tool's height, each object's
     offset from the tool and every pair of objects' offset (Insertion: the held block over the
@@ -365,8 +367,8 @@ class StateMLPRelEncoder(StateMLPEncoder):
     decides success (``scripts/lab/value_at_seat.py`` measures that on held-out demonstrations); here
     two scenes that differ by a shift in x-y read the same.
 
-    The layout it relies on is ``state_mlp_fine``'s: gripper, tool (3), ``R = 3K`` object coordinates,
-    their ``R`` offsets from the tool."""
+    The layout it relies on is ``state_mlp_fine``'s (whose layout check and fine scales it reuses):
+    gripper, tool (3), ``R = 3K`` object coordinates, their ``R`` offsets from the tool."""
 
     def __init__(
         self,
@@ -381,13 +383,11 @@ class StateMLPRelEncoder(StateMLPEncoder):
                 f"state_mlp_rel needs a state of 1 + 3 + 2R numbers, R = 3 per object (gripper, tool, "
                 f"objects, their offsets from the tool), got state_dim={state_dim!r}"
             )
-        k = (state_dim - 4) // 6
-        self.num_objects = k
+        self.num_objects = k = (state_dim - 4) // 6
         super().__init__(num_views, resolution, embed_dim, channels, state_dim)
         pairs = torch.triu_indices(k, k, offset=1)
         self.register_buffer("pair_i", pairs[0].clone())
         self.register_buffer("pair_j", pairs[1].clone())
-        self.register_buffer("inv_scales", 1.0 / torch.tensor(FINE_SCALES))
 
     @staticmethod
     def input_width(state_dim: int) -> int:
@@ -410,8 +410,9 @@ class StateMLPRelEncoder(StateMLPEncoder):
         from_tool = state[:, 4 + 3 * k :]
         between = (objects[:, self.pair_j] - objects[:, self.pair_i]).flatten(1)
         rel = torch.cat([from_tool, between], 1)
-        fine = torch.tanh(rel[:, None, :] * self.inv_scales[:, None]).flatten(1)
-        return torch.cat([state[:, :1], state[:, 3:4] * self.STATE_SCALE, rel * self.STATE_SCALE, fine], 1)
+        return torch.cat(
+            [state[:, :1], state[:, 3:4] * self.STATE_SCALE, rel * self.STATE_SCALE, self.fine(rel)], 1
+        )
 
 
 class StateHead(nn.Module):
