@@ -17,8 +17,9 @@ from pathlib import Path
 
 import torch
 
-from mv_maniskill.agents.run import UsageError, plain_state, read_checkpoint, share_weights
-from mv_maniskill.data import atomic_write_bytes, atomic_write_text, first_line, read_json
+from mv_maniskill.agents.run import UsageError, ensemble_members, plain_state, read_checkpoint, share_weights
+from mv_maniskill.cli.common import run_cli
+from mv_maniskill.data import atomic_write_bytes, atomic_write_text
 
 
 def export(run: Path, out: Path, command: str) -> None:
@@ -44,20 +45,16 @@ def export(run: Path, out: Path, command: str) -> None:
 
 
 def share(ensemble: Path) -> None:
-    spec = ensemble / "ensemble.json"
-    if not spec.is_file():
+    members = ensemble_members(ensemble)
+    if members is None:
         raise UsageError(
             f"{ensemble} holds no ensemble.json; pass an ensemble folder written by mv-eval --ensemble"
         )
-    members = read_json(spec, "ensemble.json").get("members")
-    if not isinstance(members, list) or not all(isinstance(m, str) for m in members):
-        raise UsageError(f"{spec} lists no members (expected {{'members': [run folders]}})")
-    paths = [(ensemble / m / "checkpoint.pt").resolve() for m in members]
-    before = sum(p.stat().st_size for p in paths if p.is_file())
+    paths = [(m / "checkpoint.pt").resolve() for m in members]
     shared, size = share_weights(paths, ensemble)
-    after = sum(p.stat().st_size for p in paths) + size
+    own = sum(p.stat().st_size for p in paths)
     print(
-        f"wrote {shared} ({size / 2**20:.1f} MiB); {len(paths)} members {before / 2**20:.1f} -> {after / 2**20:.1f} MiB"
+        f"wrote {shared} ({size / 2**20:.1f} MiB); the {len(paths)} members hold {own / 2**20:.1f} MiB of their own"
     )
 
 
@@ -68,7 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--command", default="", help="the command that produced the run, recorded verbatim")
     p.add_argument("--share", type=Path, metavar="ENSEMBLE", help="share the members' common weights once")
     args = p.parse_args(argv)
-    try:
+
+    def run() -> None:
         if args.share is not None:
             if args.run is not None:
                 raise UsageError("--share takes an ensemble folder and no RUN_DIR or OUT")
@@ -77,10 +75,8 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError("pass RUN_DIR and results/NAME, or --share ENSEMBLE")
         else:
             export(args.run, args.out, args.command)
-    except (UsageError, ValueError, OSError) as e:
-        print(f"export_run.py: error: {first_line(e)}", file=sys.stderr)
-        return 2
-    return 0
+
+    return run_cli("export_run.py", run)
 
 
 if __name__ == "__main__":

@@ -587,8 +587,6 @@ def write_ensemble(folder: str | Path, members: list[Path]) -> None:
     """Make ``folder`` stand for the ensemble of the run folders ``members`` (atomically): its
     ``ensemble.json`` (paths relative to ``folder``, so a folder moved with its members still reads)
     and the first member's ``config.json`` (what ``mv-table`` reads of the encoder and views)."""
-    import os
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     rel = [os.path.relpath(Path(m).resolve(), folder.resolve()) for m in members]
