@@ -394,3 +394,55 @@ def test_relative_state_features_are_the_offsets_between_things_and_ignore_a_shi
     assert ENCODERS["state_mlp_rel"].state_dim_of(92) == 28
     with pytest.raises(ValueError, match="R = 3 per object"):
         StateMLPRelEncoder(1, 64, 16, state_dim=26)
+
+
+def test_moved_offsets_are_where_the_step_takes_the_tool_in_the_simulator():
+    """state_mlp_moved's head reads each object's offset from the tool after the scored action's move:
+    on the real arm, a free move of up to 3.2 cm lands within 0.5 mm of it (the end-effector
+    controller tracks its target to about 0.1 mm in one step), and the pairs' offsets shift by the
+    same displacement."""
+    from mv_maniskill.agents.encoders import StateMLPMovedEncoder
+    from mv_maniskill.agents.networks import FINE_SCALES, QHead
+    from mv_maniskill.envs import make_env
+
+    enc = StateMLPMovedEncoder(1, 64, 16, state_dim=28)
+    assert enc.num_moved == 4 + 12  # 4 objects from the tool, 6 pairs both ways
+    head = QHead(16, 8, merge="concat", moved=enc.num_moved)
+    env = make_env("MVInsertion-v1", obs_mode="state")
+    try:
+        obs, _ = env.reset(seed=3)
+        for move in ([0.3, 0.0, 0.0], [0.0, -0.2, 0.1], [0.05, 0.05, -0.1]):
+            state = torch.as_tensor(obs)[None]
+            moved = enc.moved(state)
+            action = torch.tensor([[move + [0.0, 0.0, 0.0]]])
+            feats = head.moved_features(moved, action)[0, 0]
+            after = feats[: 16 * 3].reshape(16, 3) / 10.0  # decimetres -> metres
+            objects = state[0, 4:16].reshape(4, 3)
+            np.testing.assert_allclose(after[:4], moved[0, :4] - 0.1 * torch.tensor(move), atol=1e-6)
+            # the pair (block 0, fixture): fixture - block 0, minus the move (block 0 held)
+            np.testing.assert_allclose(
+                after[4 + 2], objects[3] - objects[0] - 0.1 * torch.tensor(move), atol=1e-6
+            )
+            np.testing.assert_allclose(
+                after[10 + 2], objects[0] - objects[3] - 0.1 * torch.tensor(move), atol=1e-6
+            )
+            np.testing.assert_allclose(feats[48:96], torch.tanh(after.flatten() / FINE_SCALES[0]), atol=1e-6)
+            np.testing.assert_allclose(feats[96:], torch.tanh(after.flatten() / FINE_SCALES[1]), atol=1e-6)
+            obs, *_ = env.step(np.array(move + [0.0, 0.0, 0.0], dtype=np.float32))
+            landed = torch.as_tensor(obs)[16:28].reshape(4, 3)
+            assert (landed - after[:4]).abs().max() < 5e-4
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="offsets after the move"):
+        head(torch.zeros(1, 16), torch.zeros(1, 1), torch.zeros(1, 2, 6))
+    with pytest.raises(ValueError, match="merge='concat'"):
+        QHead(16, 8, merge="add", moved=16)
+
+
+def test_moved_encoder_needs_the_concat_head():
+    from mv_maniskill.agents.model import ModelConfig
+    from mv_maniskill.cli.common import UsageError
+
+    with pytest.raises(UsageError, match="needs --head-merge concat"):
+        ModelConfig(encoder="state_mlp_moved", head_merge="add").validate()
+    ModelConfig(encoder="state_mlp_moved", head_merge="concat").validate()

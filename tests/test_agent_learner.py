@@ -247,3 +247,34 @@ def test_each_labelled_part_of_an_update_runs_once_and_the_head_width_is_the_set
         learner.update(batch)
     counts = {e.key: e.count for e in prof.key_averages() if e.key in PROFILE_PARTS}
     assert counts == {k: (4 if k == PROFILE_SCORE else 2) for k in PROFILE_PARTS}
+
+
+def test_an_update_of_a_moved_head_trains_the_weights_of_the_offsets_after_the_move():
+    """state_mlp_moved: the TD targets, CQL's pick and the scored actions all carry the offsets after
+    the move (a head without them refuses to score), and the update reaches their weights."""
+    set_deterministic(0)
+    q = build_qnetwork(
+        ModelConfig(encoder="state_mlp_moved", embed_dim=16, head_merge="concat"), 1, 64, state_dim=28
+    )
+    first = q.heads[0].mlp[0]
+    assert first.in_features == 16 + 6 + 16 * 3 * 3  # 16 offsets, 3 coordinates, decimetres and 2 fine scales
+    before = first.weight.detach().clone()
+    learner = Learner(q, LearnerConfig(batch_size=8, cql_weight=1.0), CEMSampler(), seed=0)
+    rng = np.random.default_rng(0)
+
+    def obs():
+        return {
+            "state": rng.normal(0, 0.1, (8, 28)).astype(np.float32),
+            "gripper": np.zeros((8, 1), np.float32),
+        }
+
+    batch = {
+        "obs": obs(),
+        "next_obs": obs(),
+        "action": rng.uniform(0, 1, (8, 6)).astype(np.float32),
+        "reward": np.ones(8, np.float32),
+        "discount": np.full(8, 0.98, np.float32),
+    }
+    learner.update(batch)
+    after = q.heads[0].mlp[0].weight.detach()
+    assert float((after[:, 22:] - before[:, 22:]).abs().max()) > 0

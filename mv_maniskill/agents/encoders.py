@@ -14,11 +14,15 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from mv_maniskill.agents.networks import CHANNELS, DEPTH_SCALE, EMBED_DIM, RGB_SCALE, TOWERS
-
-STATE_SCALE = 10.0
-"""Privileged positions arrive in metres; networks see them in decimetres, so centimetre offsets are
-not drowned (``state_mlp``'s input, the state read-out's and pretraining's output)."""
+from mv_maniskill.agents.networks import (
+    CHANNELS,
+    DEPTH_SCALE,
+    EMBED_DIM,
+    FINE_SCALES,
+    RGB_SCALE,
+    STATE_SCALE,
+    TOWERS,
+)
 
 
 def resolve_view_mask(view_mask: Tensor | None, batch: int, num_views: int, device: torch.device) -> Tensor:
@@ -70,6 +74,8 @@ class Encoder(nn.Module):
     q_per_view = False
     """True where each view gets its own Q-head (Q-aggregate: one Q per view, averaged)."""
     uses_depth = False
+    num_moved = 0
+    """Offsets the head sees after each scored action's move (``state_mlp_moved``); 0: none."""
     min_views, max_views = 1, 16
 
     def __init__(
@@ -307,10 +313,6 @@ class StateMLPEncoder(Encoder):
         return input_width
 
 
-FINE_SCALES = (0.02, 0.005)
-"""Metres: ``state_mlp_fine`` adds ``tanh(offset / scale)`` of the tool-relative offsets at each scale."""
-
-
 class StateMLPFineEncoder(StateMLPEncoder):
     """``state_mlp_fine``: ``state_mlp`` with the tool-relative offsets (the state's last columns,
     ``tcp_to_*``: see :meth:`mv_maniskill.tasks.base.MVBinEnv.privileged_state`) also given at
@@ -413,6 +415,40 @@ class StateMLPRelEncoder(StateMLPFineEncoder):
         return torch.cat(
             [state[:, :1], state[:, 3:4] * self.STATE_SCALE, rel * self.STATE_SCALE, self.fine(rel)], 1
         )
+
+
+class StateMLPMovedEncoder(StateMLPRelEncoder):
+    """``state_mlp_moved``: ``state_mlp_rel`` whose Q-head also sees where each scored action takes
+    things: every offset the commanded displacement ``d`` shifts, as it would be after the move
+    (each object from the tool, ``o - t - d``; each object from each other one, ``o_j - o_i - d``, as
+    if ``o_i`` were held), in decimetres and at the fine scales (:class:`QHead`'s ``moved``). For
+    diagnosis only, as ``state_mlp``. Insertion's seat leaves 4.5 mm a side while an action moves the
+    tool by up to 10 cm: a head that reads the state and the action separately must compose "this
+    offset plus this move" before it can be sharp in the result; here that sum is its input, so a
+    rule learned on one scene ("the block over the slot within the clearance") holds on the next.
+
+    The layout it relies on is ``state_mlp_rel``'s."""
+
+    def __init__(
+        self,
+        num_views: int,
+        resolution: int,
+        embed_dim: int = EMBED_DIM,
+        channels: int = CHANNELS,
+        state_dim: int | None = None,
+    ):
+        super().__init__(num_views, resolution, embed_dim, channels, state_dim)
+        k = self.num_objects
+        self.num_moved = k + k * (k - 1)
+
+    def moved(self, state: Tensor) -> Tensor:
+        """(B, M, 3) metres: the offsets a displacement ``d`` turns into ``offset - d``: the objects from
+        the tool, then ``o_j - o_i`` and ``o_i - o_j`` of every pair ``i < j``."""
+        k = self.num_objects
+        objects = state[:, 4 : 4 + 3 * k].reshape(-1, k, 3)
+        from_tool = state[:, 4 + 3 * k :].reshape(-1, k, 3)
+        between = objects[:, self.pair_j] - objects[:, self.pair_i]
+        return torch.cat([from_tool, between, -between], 1)
 
 
 class StateHead(nn.Module):
@@ -642,6 +678,7 @@ ENCODERS: dict[str, type[Encoder]] = {
     "state_mlp": StateMLPEncoder,
     "state_mlp_fine": StateMLPFineEncoder,
     "state_mlp_rel": StateMLPRelEncoder,
+    "state_mlp_moved": StateMLPMovedEncoder,
 }
 SINGLE_VIEW_ENCODERS = frozenset(k for k, v in ENCODERS.items() if v.max_views == 1)
 PRIVILEGED_ENCODERS = frozenset(k for k, v in ENCODERS.items() if getattr(v, "privileged", False))

@@ -257,7 +257,7 @@ class Learner:
             actions = torch.cat([actions, rand], 1)
         uses_pick = c.conservative_policy or c.cql_weight > 0  # CEM's pick joins the scored actions
         if uses_pick:
-            frozen = State(state.embedding.detach(), state.weight, state.gripper)
+            frozen = state._replace(embedding=state.embedding.detach())
             with torch.no_grad(), record_function(PROFILE_PICK):
                 picked, _ = self.cem.select(
                     lambda a: self.q.score(frozen, a), len(target), self.generator, self.device

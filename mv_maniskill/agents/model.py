@@ -17,6 +17,7 @@ from mv_maniskill.agents.encoders import (
     ENCODERS,
     READOUT_HEADS,
     SensorDropoutEncoder,
+    StateMLPMovedEncoder,
     StateReadoutEncoder,
     encoder_class,
     make_encoder,
@@ -92,6 +93,11 @@ class ModelConfig:
             raise UsageError(f"unknown tower {self.tower!r}; valid towers are {', '.join(TOWERS)}")
         if self.head_merge not in MERGES:
             raise UsageError(f"unknown head merge {self.head_merge!r}; valid merges are {', '.join(MERGES)}")
+        if issubclass(cls, StateMLPMovedEncoder) and self.head_merge != "concat":
+            raise UsageError(
+                f"{self.encoder} feeds the offsets after each move to the head beside the action: it "
+                f"needs --head-merge concat (got {self.head_merge})"
+            )
         if self.action_features not in ACTION_FEATURES:
             raise UsageError(
                 f"unknown action features {self.action_features!r}; valid are {', '.join(ACTION_FEATURES)}"

@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from mv_maniskill.interface import ACTION_DIM
+from mv_maniskill.interface import ACTION_DIM, DEFAULT_MAX_STEP
 
 OBS_KEYS = frozenset({"rgb", "depth", "gripper"})
 """The only observation keys the Q-network accepts: images and the gripper bit."""
@@ -30,6 +30,12 @@ EMBED_DIM = 64
 """Default width of the tower embeddings and of the Q-head's dense layers (``--embed-dim``)."""
 CHANNELS = 32
 """Default channels of every conv layer of a tower (``--channels``)."""
+STATE_SCALE = 10.0
+"""Privileged positions arrive in metres; networks see them in decimetres, so centimetre offsets are
+not drowned (``state_mlp``'s input, the state read-out's and pretraining's output)."""
+FINE_SCALES = (0.02, 0.005)
+"""Metres: the state encoders' fine offsets, ``tanh(offset / scale)`` at each scale (1 mm moves the
+finer one by 0.2 near zero, against 0.01 in decimetres)."""
 
 
 def bf16_supported(device: torch.device) -> bool:
@@ -180,11 +186,18 @@ class QHead(nn.Module):
         hidden: int = EMBED_DIM,
         layer_norm: bool = False,
         merge: str = "add",
+        moved: int = 0,
+        max_step: float = DEFAULT_MAX_STEP,
     ):
         super().__init__()
         if merge not in MERGES:
             raise ValueError(f"unknown head merge {merge!r}; valid merges are {', '.join(MERGES)}")
+        if moved and merge != "concat":
+            raise ValueError("a head that sees the offsets after the move needs merge='concat'")
         self.merge = merge
+        self.moved = moved
+        self.max_step = max_step
+        self.register_buffer("inv_scales", 1.0 / torch.tensor(FINE_SCALES), persistent=False)
         norm = (lambda d: nn.LayerNorm(d)) if layer_norm else (lambda d: nn.Identity())
         self.g = nn.Linear(1, embed_dim)
         # RLPD (Ball et al. 2023): LayerNorm after each dense layer keeps Q from extrapolating wildly
@@ -195,7 +208,7 @@ class QHead(nn.Module):
             first: list[nn.Module] = [norm(embed_dim), nn.ReLU(), nn.Linear(embed_dim, hidden)]
         else:
             self.h = nn.Identity()
-            first = [nn.Linear(embed_dim + ACTION_DIM, hidden)]
+            first = [nn.Linear(embed_dim + ACTION_DIM + moved * 3 * (1 + len(FINE_SCALES)), hidden)]
         self.mlp = nn.Sequential(
             *first,
             norm(hidden),
@@ -206,8 +219,19 @@ class QHead(nn.Module):
             nn.Linear(hidden, 1),
         )
 
-    def forward(self, state: Tensor, gripper: Tensor, actions: Tensor) -> Tensor:
-        """state (B, E), gripper (B, 1), actions (B, N, 6) -> logits (B, N)."""
+    def moved_features(self, moved: Tensor, actions: Tensor) -> Tensor:
+        """(B, N, 3 M (1 + S)): the offsets ``moved`` (B, M, 3), metres, after each action's
+        displacement (``max_step`` times its first three entries), in decimetres and as
+        ``tanh(offset / s)`` for each ``s`` in :data:`FINE_SCALES`."""
+        after = moved[:, None] - self.max_step * actions[..., None, :3]  # (B, N, M, 3)
+        b, n = after.shape[:2]
+        flat = after.reshape(b, n, 1, -1)
+        fine = torch.tanh(flat * self.inv_scales[:, None]).reshape(b, n, -1)  # scale by scale
+        return torch.cat([flat.reshape(b, n, -1) * STATE_SCALE, fine], -1)
+
+    def forward(self, state: Tensor, gripper: Tensor, actions: Tensor, moved: Tensor | None = None) -> Tensor:
+        """state (B, E), gripper (B, 1), actions (B, N, 6) -> logits (B, N); ``moved`` (B, M, 3),
+        the offsets the move shifts, for a head built with ``moved=M``."""
         s = state + self.g(gripper)
         if self.merge == "add":
             return self.mlp(s[:, None, :] + self.h(actions)).squeeze(-1)
@@ -216,7 +240,13 @@ class QHead(nn.Module):
         first = self.mlp[0]
         e = s.shape[-1]
         hs = F.linear(s, first.weight[:, :e], first.bias)[:, None, :]
-        ha = F.linear(actions.to(s.dtype), first.weight[:, e:])
+        ha = F.linear(actions.to(s.dtype), first.weight[:, e : e + ACTION_DIM])
+        if self.moved:
+            if moved is None or moved.shape[1:] != (self.moved, 3):
+                got = None if moved is None else tuple(moved.shape)
+                raise ValueError(f"this head needs the ({self.moved}, 3) offsets after the move, got {got}")
+            feats = self.moved_features(moved.to(s.dtype), actions.to(s.dtype))
+            ha = ha + F.linear(feats, first.weight[:, e + ACTION_DIM :])
         return self.mlp[1:](hs + ha).squeeze(-1)
 
 
@@ -242,11 +272,13 @@ def canonical_actions(actions: Tensor, gripper: Tensor) -> Tensor:
 
 
 class State(NamedTuple):
-    """The encoded state: per-head embeddings (B, K, E), which heads count (B, K), gripper (B, 1)."""
+    """The encoded state: per-head embeddings (B, K, E), which heads count (B, K), gripper (B, 1), and
+    for an encoder with ``num_moved`` the offsets (B, M, 3) its heads see after each move."""
 
     embedding: Tensor
     weight: Tensor
     gripper: Tensor
+    moved: Tensor | None = None
 
 
 def mean_probability_logit(logits: Tensor, weight: Tensor) -> Tensor:
@@ -286,8 +318,9 @@ class QNetwork(nn.Module):
             )
         self.action_features = action_features
         self.encoder = encoder
+        moved = getattr(encoder, "num_moved", 0)
         self.heads = nn.ModuleList(
-            QHead(encoder.embed_dim, hidden, layer_norm, merge) for _ in range(encoder.num_heads)
+            QHead(encoder.embed_dim, hidden, layer_norm, merge, moved) for _ in range(encoder.num_heads)
         )
 
     @property
@@ -308,8 +341,10 @@ class QNetwork(nn.Module):
         if self.privileged:
             if "state" not in obs or "gripper" not in obs:
                 raise ValueError("the state_mlp encoder needs 'state' and 'gripper' observations")
-            emb, weight = self.encoder(obs["state"].float(), None, view_mask)
-            return State(emb, weight, obs["gripper"].float())
+            state = obs["state"].float()
+            emb, weight = self.encoder(state, None, view_mask)
+            moved = self.encoder.moved(state) if self.encoder.num_moved else None
+            return State(emb, weight, obs["gripper"].float(), moved)
         check_obs(obs)
         with autocast(self.tower_precision, obs["rgb"].device):
             emb, weight = self.encoder(obs["rgb"], obs.get("depth"), view_mask)
@@ -349,9 +384,10 @@ class QNetwork(nn.Module):
         if self.action_features == "canonical":
             actions = canonical_actions(actions, state.gripper)
         if len(self.heads) == 1:
-            return self.heads[0](state.embedding[:, 0], state.gripper, actions)
+            return self.heads[0](state.embedding[:, 0], state.gripper, actions, state.moved)
         logits = torch.stack(
-            [h(state.embedding[:, k], state.gripper, actions) for k, h in enumerate(self.heads)], 1
+            [h(state.embedding[:, k], state.gripper, actions, state.moved) for k, h in enumerate(self.heads)],
+            1,
         )
         return mean_probability_logit(logits, state.weight)
 
