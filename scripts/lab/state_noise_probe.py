@@ -7,7 +7,14 @@ step (``--mode step``: frame-to-frame jitter) or once per episode (``--mode epis
 as a camera-specific error would be). Prints the greedy success per ``sigma`` with its Wilson 95 %
 interval. The error an image encoder reaches (``scripts/lab/state_probe.py``) can be read against it.
 
+``--policy oracle`` asks the same of the task itself, where no state agent solves it: the scripted
+oracle (closed loop, 100 % on every task) acting on noisy estimates of one object at a time: the
+block it moves (``--objects held``: its pick target and, while carrying, the in-hand offset it
+corrects for), its target (``place``: the slot or the block to stack on) or both, each 3-D
+position off by Gaussian noise of std ``sigma`` per coordinate, per episode or per step.
+
     python scripts/lab/state_noise_probe.py --run results/stack_large__state_mlp__offline_cql1 --sigmas 0 0.01 0.02
+    python scripts/lab/state_noise_probe.py --policy oracle --task MVInsertion-v1 --objects held --sigmas 0 0.002 0.004
 """
 
 from __future__ import annotations
@@ -32,9 +39,75 @@ def noisy(state: np.ndarray, noise: np.ndarray) -> np.ndarray:
     return np.concatenate([state[0, :1], pos.reshape(-1), (pos[1:] - pos[0]).reshape(-1)])[None]
 
 
+class NoisySolution:
+    """A task's :class:`~mv_maniskill.scripted.solutions.Solution` read through noisy estimates: what
+    ``held`` and/or ``place`` return is off by Gaussian noise of std ``sigma`` (m) per coordinate,
+    drawn at each episode's start (``mode="episode"``) or on every read (``"step"``)."""
+
+    def __init__(self, inner, sigma: float, mode: str, objects: str, rng: np.random.Generator):
+        self.inner, self.sigma, self.mode, self.rng = inner, sigma, mode, rng
+        self.noisy = {"held": objects in ("held", "both"), "place": objects in ("place", "both")}
+        self.bias = {k: np.zeros((1, 3)) for k in self.noisy}
+
+    def begin(self, env, mask) -> None:
+        self.inner.begin(env, mask)
+        n = len(np.asarray(mask))
+        self.bias = {k: self.rng.normal(0.0, self.sigma, (n, 3)) for k in self.noisy}
+
+    def _read(self, key: str, value: torch.Tensor) -> torch.Tensor:
+        if not self.noisy[key]:
+            return value
+        noise = self.bias[key] if self.mode == "episode" else self.rng.normal(0.0, self.sigma, value.shape)
+        return value + torch.as_tensor(noise, dtype=value.dtype, device=value.device)
+
+    def held(self, env) -> torch.Tensor:
+        return self._read("held", self.inner.held(env))
+
+    def place(self, env) -> torch.Tensor:
+        return self._read("place", self.inner.place(env))
+
+
+def oracle_rows(args) -> None:
+    """The success of the scripted oracle reading noisy estimates, one row per ``sigma``."""
+    from mv_maniskill.scripted import make_policy, run_episode
+    from mv_maniskill.scripted.solutions import solution_for
+
+    env = gym.make(args.task, obs_mode="state")
+    print(
+        f"{args.task}, the oracle with noisy {args.objects} estimates, noise per {args.mode}, "
+        f"{args.episodes} episodes per sigma from seed {args.seed}"
+    )
+    print("| sigma (mm) | success | Wilson 95 % | mean length |")
+    print("|---:|---:|---:|---:|")
+    for sigma in args.sigmas:
+        rng = np.random.default_rng(args.seed)
+        wins, lengths, t0 = 0, [], time.perf_counter()
+        for k in range(args.episodes):
+            policy = make_policy(args.task, "oracle")
+            policy.solution = NoisySolution(solution_for(env), sigma, args.mode, args.objects, rng)
+            ep = run_episode(env, policy, args.seed + k)
+            wins += int(ep.success)
+            lengths.append(len(ep))
+        lo, hi = wilson_interval(wins, args.episodes)
+        print(
+            f"| {1000 * sigma:g} | {100 * wins / args.episodes:.1f} % | {100 * lo:.1f}-{100 * hi:.1f} | "
+            f"{np.mean(lengths):.1f} |  ({time.perf_counter() - t0:.0f} s)",
+            flush=True,
+        )
+    env.close()
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--run", required=True, help="a state_mlp run folder")
+    p.add_argument("--policy", choices=["run", "oracle"], default="run")
+    p.add_argument("--run", help="a state_mlp run folder (--policy run)")
+    p.add_argument("--task", help="the task of --policy oracle")
+    p.add_argument(
+        "--objects",
+        choices=["held", "place", "both"],
+        default="both",
+        help="--policy oracle: which estimates are noisy",
+    )
     p.add_argument("--sigmas", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.03])
     p.add_argument("--mode", choices=["step", "episode"], default="episode")
     p.add_argument("--episodes", type=int, default=50)
@@ -42,6 +115,12 @@ def main() -> None:
     p.add_argument("--cem-samples", type=int, default=64)
     args = p.parse_args()
     torch.set_num_threads(1)
+    if args.policy == "oracle":
+        if args.task is None:
+            raise SystemExit("error: --policy oracle needs --task")
+        return oracle_rows(args)
+    if args.run is None:
+        raise SystemExit("error: --policy run needs --run (a state_mlp run folder)")
     tcfg, qnet, _, _ = load_run(__import__("pathlib").Path(args.run))
     if tcfg.encoder != "state_mlp":
         raise SystemExit(f"error: {args.run} is a {tcfg.encoder} run; this probe needs a state_mlp run")
