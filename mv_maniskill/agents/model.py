@@ -33,8 +33,9 @@ class ModelConfig:
     ``UsageError`` (a ``ValueError``)."""
 
     encoder: str = "mv_dropout"
-    """Encoder name: sv_shoulder, sv_rgbd, mv_towers, mv_siamese, mv_dropout or mv_qagg; state_mlp reads
-    privileged object positions instead of images (a diagnosis of the RL recipe, never a paper result)."""
+    """Encoder name: sv_shoulder, sv_rgbd, mv_towers, mv_siamese, mv_dropout or mv_qagg; state_mlp (and
+    its variants state_mlp_fine, state_mlp_rel, state_mlp_moved) reads privileged object positions
+    instead of images (a diagnosis of the RL recipe, never a paper result)."""
     embed_dim: int = EMBED_DIM
     """Width of the tower embeddings and of the Q-network's dense layers (the head's unless head_hidden)."""
     head_hidden: int | None = None
