@@ -424,8 +424,8 @@ class StateMLPMovedEncoder(StateMLPRelEncoder):
     if ``o_i`` were held), in decimetres and at the fine scales (:class:`QHead`'s ``moved``). For
     diagnosis only, as ``state_mlp``. Insertion's seat leaves 4.5 mm a side while an action moves the
     tool by up to 10 cm: a head that reads the state and the action separately must compose "this
-    offset plus this move" before it can be sharp in the result; here that sum is its input, so a
-    rule learned on one scene ("the block over the slot within the clearance") holds on the next.
+    offset plus this move" before it can be sharp in the result; here that sum is its input
+    (docs/results.md, "A head that reads where each action leads", measures what it gives).
 
     The layout it relies on is ``state_mlp_rel``'s."""
 
