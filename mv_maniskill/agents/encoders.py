@@ -404,14 +404,17 @@ class StateMLPRelEncoder(StateMLPFineEncoder):
                 return 4 + 6 * k
         raise ValueError(f"no state_mlp_rel state gives {input_width} features")
 
+    def offsets(self, state: Tensor) -> tuple[Tensor, Tensor]:
+        """(B, K, 3) each object's offset from the tool and (B, P, 3) ``o_j - o_i`` of every pair ``i < j``."""
+        k = self.num_objects
+        objects = state[:, 4 : 4 + 3 * k].reshape(-1, k, 3)
+        return state[:, 4 + 3 * k :].reshape(-1, k, 3), objects[:, self.pair_j] - objects[:, self.pair_i]
+
     def features(self, state: Tensor) -> Tensor:
         """(B, 2 + O (1 + S)): gripper, tool height (decimetres), the O offsets (decimetres) and their
         fine versions."""
-        k = self.num_objects
-        objects = state[:, 4 : 4 + 3 * k].reshape(-1, k, 3)
-        from_tool = state[:, 4 + 3 * k :]
-        between = (objects[:, self.pair_j] - objects[:, self.pair_i]).flatten(1)
-        rel = torch.cat([from_tool, between], 1)
+        from_tool, between = self.offsets(state)
+        rel = torch.cat([from_tool.flatten(1), between.flatten(1)], 1)
         return torch.cat(
             [state[:, :1], state[:, 3:4] * self.STATE_SCALE, rel * self.STATE_SCALE, self.fine(rel)], 1
         )
@@ -429,25 +432,15 @@ class StateMLPMovedEncoder(StateMLPRelEncoder):
 
     The layout it relies on is ``state_mlp_rel``'s."""
 
-    def __init__(
-        self,
-        num_views: int,
-        resolution: int,
-        embed_dim: int = EMBED_DIM,
-        channels: int = CHANNELS,
-        state_dim: int | None = None,
-    ):
-        super().__init__(num_views, resolution, embed_dim, channels, state_dim)
+    @property
+    def num_moved(self) -> int:
         k = self.num_objects
-        self.num_moved = k + k * (k - 1)
+        return k + k * (k - 1)
 
     def moved(self, state: Tensor) -> Tensor:
         """(B, M, 3) metres: the offsets a displacement ``d`` turns into ``offset - d``: the objects from
         the tool, then ``o_j - o_i`` and ``o_i - o_j`` of every pair ``i < j``."""
-        k = self.num_objects
-        objects = state[:, 4 : 4 + 3 * k].reshape(-1, k, 3)
-        from_tool = state[:, 4 + 3 * k :].reshape(-1, k, 3)
-        between = objects[:, self.pair_j] - objects[:, self.pair_i]
+        from_tool, between = self.offsets(state)
         return torch.cat([from_tool, between, -between], 1)
 
 

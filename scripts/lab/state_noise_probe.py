@@ -39,6 +39,20 @@ def noisy(state: np.ndarray, noise: np.ndarray) -> np.ndarray:
     return np.concatenate([state[0, :1], pos.reshape(-1), (pos[1:] - pos[0]).reshape(-1)])[None]
 
 
+HEADER = "| sigma (mm) | success | Wilson 95 % | mean length |\n|---:|---:|---:|---:|"
+
+
+def print_row(sigma: float, wins: int, lengths: list[int], t0: float) -> None:
+    """One table row: ``wins`` of ``len(lengths)`` episodes at noise ``sigma`` (m), started at ``t0``."""
+    n = len(lengths)
+    lo, hi = wilson_interval(wins, n)
+    print(
+        f"| {1000 * sigma:g} | {100 * wins / n:.1f} % | {100 * lo:.1f}-{100 * hi:.1f} | "
+        f"{np.mean(lengths):.1f} |  ({time.perf_counter() - t0:.0f} s)",
+        flush=True,
+    )
+
+
 class NoisySolution:
     """A task's :class:`~mv_maniskill.scripted.solutions.Solution` read through noisy estimates: what
     ``held`` and/or ``place`` return is off by Gaussian noise of std ``sigma`` (m) per coordinate,
@@ -77,8 +91,7 @@ def oracle_rows(args) -> None:
         f"{args.task}, the oracle with noisy {args.objects} estimates, noise per {args.mode}, "
         f"{args.episodes} episodes per sigma from seed {args.seed}"
     )
-    print("| sigma (mm) | success | Wilson 95 % | mean length |")
-    print("|---:|---:|---:|---:|")
+    print(HEADER)
     for sigma in args.sigmas:
         rng = np.random.default_rng(args.seed)
         wins, lengths, t0 = 0, [], time.perf_counter()
@@ -88,12 +101,7 @@ def oracle_rows(args) -> None:
             ep = run_episode(env, policy, args.seed + k)
             wins += int(ep.success)
             lengths.append(len(ep))
-        lo, hi = wilson_interval(wins, args.episodes)
-        print(
-            f"| {1000 * sigma:g} | {100 * wins / args.episodes:.1f} % | {100 * lo:.1f}-{100 * hi:.1f} | "
-            f"{np.mean(lengths):.1f} |  ({time.perf_counter() - t0:.0f} s)",
-            flush=True,
-        )
+        print_row(sigma, wins, lengths, t0)
     env.close()
 
 
@@ -129,8 +137,7 @@ def main() -> None:
     print(
         f"{tcfg.task}, {args.run}, noise per {args.mode}, {args.episodes} episodes per sigma, CEM {args.cem_samples}"
     )
-    print("| sigma (mm) | success | Wilson 95 % | mean length |")
-    print("|---:|---:|---:|---:|")
+    print(HEADER)
     for sigma in args.sigmas:
         rng = np.random.default_rng(args.seed)
         policy = QPolicy(qnet, cem, torch.Generator().manual_seed(0))
@@ -150,12 +157,7 @@ def main() -> None:
                 steps, done = steps + 1, bool(term) or bool(trunc)
             wins += int(bool(info["success"]))
             lengths.append(steps)
-        lo, hi = wilson_interval(wins, args.episodes)
-        print(
-            f"| {1000 * sigma:.0f} | {100 * wins / args.episodes:.1f} % | {100 * lo:.1f}-{100 * hi:.1f} | "
-            f"{np.mean(lengths):.1f} |  ({time.perf_counter() - t0:.0f} s)",
-            flush=True,
-        )
+        print_row(sigma, wins, lengths, t0)
     env.close()
 
 
