@@ -278,3 +278,121 @@ def test_an_update_of_a_moved_head_trains_the_weights_of_the_offsets_after_the_m
     learner.update(batch)
     after = q.heads[0].mlp[0].weight.detach()
     assert float((after[:, 22:] - before[:, 22:]).abs().max()) > 0
+
+
+class CountingCEM(CEMSampler):
+    """The real sampler, counting its searches."""
+
+    calls = 0
+
+    def select(self, *args, **kwargs):
+        self.calls += 1
+        return super().select(*args, **kwargs)
+
+
+def test_a_shared_search_keeps_the_targets_and_pushes_down_their_choice_at_the_next_states():
+    """``shared_search``: one CEM search per update instead of two, TD targets identical to the
+    two-search learner's on the same batch and seed, and CQL's pick is the targets' choice scored by
+    the online network at the next states, those that end their episode left out."""
+    from mv_maniskill.agents.targets import compute_targets
+
+    set_deterministic(0)
+    q = build_qnetwork(
+        ModelConfig(encoder="state_mlp", embed_dim=16, head_merge="concat", layer_norm=True),
+        1,
+        64,
+        state_dim=5,
+    )
+    rng = np.random.default_rng(0)
+
+    def obs():
+        return {"state": rng.normal(size=(8, 5)).astype(np.float32), "gripper": np.zeros((8, 1), np.float32)}
+
+    batch = {
+        "obs": obs(),
+        "next_obs": obs(),
+        "action": rng.uniform(0, 1, (8, 6)).astype(np.float32),
+        "reward": np.zeros(8, np.float32),
+        "discount": np.array([0.98, 0, 0.98, 0.98, 0, 0.98, 0.98, 0.98], np.float32),
+    }
+    learners = {}
+    for shared in (False, True):
+        cfg = LearnerConfig(batch_size=8, cql_weight=1.0, shared_search=shared)
+        learners[shared] = Learner(
+            build_qnetwork(
+                ModelConfig(encoder="state_mlp", embed_dim=16, head_merge="concat", layer_norm=True),
+                1,
+                64,
+                state_dim=5,
+            ),
+            cfg,
+            CountingCEM(),
+            seed=3,
+        )
+        learners[shared].q.load_state_dict(q.state_dict())
+        learners[shared].sync_targets()
+    shared = learners[True]
+    # the targets' search, replayed from the same generator state before the update
+    t = shared.batch_to_tensors(batch)
+    generator = torch.Generator().set_state(shared.generator.get_state())
+    _, next_a = compute_targets(
+        shared.target1, shared.target2, CEMSampler(), t["next_obs"], t["reward"], t["discount"], generator
+    )
+    with torch.no_grad():
+        pick_q = torch.sigmoid(shared.q(t["next_obs"], next_a))
+        data_q = torch.sigmoid(shared.q(t["obs"], t["action"]))
+    live = t["discount"] > 0
+    expected = float(pick_q[live].mean())
+    assert abs(expected - float(pick_q.mean())) > 1e-4  # leaving the ended states out is visible
+    m_shared = shared.update(batch)
+    m_two = learners[False].update(batch)
+    assert (learners[False].cem.calls, shared.cem.calls) == (2, 1)
+    assert m_shared["q/target_mean"] == m_two["q/target_mean"]
+    assert m_shared["q/policy_action_mean"] == pytest.approx(expected, abs=1e-6)
+    assert m_shared["losses/cql_gap"] == pytest.approx(expected - float(data_q.mean()), abs=1e-6)
+
+
+def test_a_shared_search_with_conservative_policy_adds_each_live_pick_as_one_more_sample():
+    """With ``conservative_policy`` the shared picks (at live next states) join the random actions in
+    the conservative term's mean, as the two-search learner's own picks do."""
+    import torch.nn.functional as F
+
+    from mv_maniskill.agents.targets import compute_targets
+
+    set_deterministic(0)
+    q = build_qnetwork(
+        ModelConfig(encoder="state_mlp", embed_dim=16, head_merge="concat", layer_norm=True),
+        1,
+        64,
+        state_dim=5,
+    )
+    cfg = LearnerConfig(batch_size=6, cql_weight=0.0, conservative_policy=True, shared_search=True)
+    learner = Learner(q, cfg, CEMSampler(), seed=1)
+    rng = np.random.default_rng(1)
+
+    def obs():
+        return {"state": rng.normal(size=(6, 5)).astype(np.float32), "gripper": np.ones((6, 1), np.float32)}
+
+    batch = {
+        "obs": obs(),
+        "next_obs": obs(),
+        "action": rng.uniform(0, 1, (6, 6)).astype(np.float32),
+        "reward": np.zeros(6, np.float32),
+        "discount": np.array([0.98, 0.98, 0, 0.98, 0.98, 0], np.float32),
+    }
+    t = learner.batch_to_tensors(batch)
+    generator = torch.Generator().set_state(learner.generator.get_state())
+    _, next_a = compute_targets(
+        learner.target1, learner.target2, CEMSampler(), t["next_obs"], t["reward"], t["discount"], generator
+    )
+    rand = torch.rand(6, cfg.conservative_samples, 6, generator=generator)  # as the update draws them
+    rand[..., :3] = rand[..., :3] * 2 - 1
+    rand[..., 3:] = (rand[..., 3:] < torch.tensor([0.5, 0.5, cfg.conservative_terminate_prob])).float()
+    with torch.no_grad():
+        rand_bce = F.binary_cross_entropy_with_logits(q(t["obs"], rand), torch.zeros(6, 4), reduction="sum")
+        live = t["discount"] > 0
+        pick_bce = F.binary_cross_entropy_with_logits(
+            q(t["next_obs"], next_a)[live], torch.zeros(int(live.sum())), reduction="sum"
+        )
+    expected = float((rand_bce + pick_bce) / (6 * 4 + int(live.sum())))
+    assert learner.update(batch)["losses/conservative"] == pytest.approx(expected, rel=1e-5)

@@ -18,6 +18,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.profiler import record_function
 
@@ -78,6 +79,15 @@ class LearnerConfig:
     100 held-out episodes, 32 / 64 CEM samples when acting): 0: 51 / 40 %, 0.1: 69 / 77 %,
     1.0: 79 / 89 %; the synthetic image test: 0: 0.64, 0.1: 0.62, 1.0: 0.23. Hence 0.1 by default
     and 1.0 for the state diagnosis."""
+    shared_search: bool = False
+    """One CEM search per update instead of two: the TD targets' choice at the next states (on the
+    first target network) is also the pick CQL's gap and ``conservative_policy`` push down, scored by
+    the online network at those states; the gap's data term stays at the batch's own states (CQL's
+    two expectations are over the data's states, not one state each). The targets are unchanged; the
+    pick lags the online network by the target network's Polyak average, and next states that end
+    their episode (discount 0) are left out of it. Halves the maximisers' arithmetic, which is most of
+    a state update (docs/results.md, "Agent speed"); with image towers the online network's extra
+    encoding of the next images costs more than the search it saves."""
     augment_pad: int = 4
     """Random-shift augmentation of the images by up to this many pixels per view (0 disables it)."""
     precision: Literal["float32", "bfloat16"] = "float32"
@@ -230,7 +240,7 @@ class Learner:
         c = self.config
         obs, next_obs = self.augment(b["obs"]), self.augment(b["next_obs"])
         with record_function(PROFILE_TARGETS):
-            target, _ = compute_targets(
+            target, next_a = compute_targets(
                 self.target1,
                 self.target2,
                 self.cem,
@@ -256,7 +266,7 @@ class Learner:
             rand[..., 3:] = (rand[..., 3:] < on).float()
             actions = torch.cat([actions, rand], 1)
         uses_pick = c.conservative_policy or c.cql_weight > 0  # CEM's pick joins the scored actions
-        if uses_pick:
+        if uses_pick and not c.shared_search:
             frozen = state._replace(embedding=state.embedding.detach())
             with torch.no_grad(), record_function(PROFILE_PICK):
                 picked, _ = self.cem.select(
@@ -265,21 +275,39 @@ class Learner:
             actions = torch.cat([actions, picked[:, None]], 1)
         with record_function(PROFILE_SCORE):
             all_logits = self.q.score(state, actions)
+            shared_pick = uses_pick and c.shared_search
+            if shared_pick:
+                # the targets' CEM choice, scored by the online network where it was chosen; next
+                # states that end their episode are left out
+                pick_logits = self.q.score(self.encode(self.q, next_obs), next_a[:, None])[:, 0]
+                pick_weight = (b["discount"] > 0).float()
+                pick_q = (torch.sigmoid(pick_logits) * pick_weight).sum() / pick_weight.sum().clamp_min(1.0)
+            elif uses_pick:
+                pick_q = torch.sigmoid(all_logits[:, -1]).mean()
         logits = all_logits[:, 0]
         loss = td_loss = q_loss(logits, target)
         metrics: dict[str, float] = {}
         if c.conservative_weight > 0:
             end = all_logits.shape[1] if c.conservative_policy else 1 + c.conservative_samples
             cons = q_loss(all_logits[:, 1:end], torch.zeros_like(all_logits[:, 1:end]))
+            if shared_pick and c.conservative_policy:  # each pick one more sample of the mean
+                pick_cons = F.binary_cross_entropy_with_logits(
+                    pick_logits, torch.zeros_like(pick_logits), weight=pick_weight, reduction="sum"
+                )
+                samples = all_logits[:, 1:end].numel()
+                cons = (cons * samples + pick_cons) / (samples + pick_weight.sum())
             loss = td_loss + c.conservative_weight * cons
             metrics["losses/conservative"] = float(cons.detach())
             metrics["q/random_action_mean"] = float(
                 torch.sigmoid(all_logits[:, 1 : 1 + c.conservative_samples].detach()).mean()
             )
         if uses_pick:
-            metrics["q/policy_action_mean"] = float(torch.sigmoid(all_logits[:, -1].detach()).mean())
+            metrics["q/policy_action_mean"] = float(pick_q.detach())
         if c.cql_weight > 0:
-            gap = (torch.sigmoid(all_logits[:, -1]) - torch.sigmoid(logits)).mean()
+            if shared_pick:  # CQL's two expectations over the data's states: the picks', the data's
+                gap = pick_q - torch.sigmoid(logits).mean()
+            else:
+                gap = (torch.sigmoid(all_logits[:, -1]) - torch.sigmoid(logits)).mean()
             loss = loss + c.cql_weight * gap
             metrics["losses/cql_gap"] = float(gap.detach())
         self.optimizer.zero_grad(set_to_none=True)
