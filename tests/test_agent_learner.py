@@ -290,19 +290,13 @@ class CountingCEM(CEMSampler):
         return super().select(*args, **kwargs)
 
 
-def test_a_shared_search_keeps_the_targets_and_pushes_down_their_choice_at_the_next_states():
-    """``shared_search``: one CEM search per update instead of two, TD targets identical to the
-    two-search learner's on the same batch and seed, and CQL's pick is the targets' choice scored by
-    the online network at the next states, those that end their episode left out."""
+def test_a_shared_search_lets_the_online_network_choose_and_pushes_down_its_choice_at_the_next_states():
+    """``shared_search``: one CEM search per update instead of two; the online network chooses the
+    next actions (not the first target network, which here differs from it), both target networks
+    score them as before, and CQL's pick is that choice at the next states, those that end their
+    episode left out."""
     from mv_maniskill.agents.targets import compute_targets
 
-    set_deterministic(0)
-    q = build_qnetwork(
-        ModelConfig(encoder="state_mlp", embed_dim=16, head_merge="concat", layer_norm=True),
-        1,
-        64,
-        state_dim=5,
-    )
     rng = np.random.default_rng(0)
 
     def obs():
@@ -317,37 +311,48 @@ def test_a_shared_search_keeps_the_targets_and_pushes_down_their_choice_at_the_n
     }
     learners = {}
     for shared in (False, True):
-        cfg = LearnerConfig(batch_size=8, cql_weight=1.0, shared_search=shared)
-        learners[shared] = Learner(
-            build_qnetwork(
-                ModelConfig(encoder="state_mlp", embed_dim=16, head_merge="concat", layer_norm=True),
-                1,
-                64,
-                state_dim=5,
-            ),
-            cfg,
-            CountingCEM(),
-            seed=3,
+        set_deterministic(0)
+        q = build_qnetwork(
+            ModelConfig(encoder="state_mlp", embed_dim=16, head_merge="concat", layer_norm=True),
+            1,
+            64,
+            state_dim=5,
         )
-        learners[shared].q.load_state_dict(q.state_dict())
-        learners[shared].sync_targets()
+        cfg = LearnerConfig(batch_size=8, cql_weight=1.0, mc_bound=False, shared_search=shared)
+        learners[shared] = Learner(q, cfg, CountingCEM(), seed=3)
+        with torch.no_grad():  # the first target network lags: it no longer chooses what the online one does
+            for p in learners[shared].target1.parameters():
+                p.add_(torch.randn(p.shape, generator=torch.Generator().manual_seed(p.numel())))
     shared = learners[True]
-    # the targets' search, replayed from the same generator state before the update
+    # both learners' searches, replayed from the generator state before the update
     t = shared.batch_to_tensors(batch)
-    generator = torch.Generator().set_state(shared.generator.get_state())
-    _, next_a = compute_targets(
-        shared.target1, shared.target2, CEMSampler(), t["next_obs"], t["reward"], t["discount"], generator
-    )
+    targets = {}
     with torch.no_grad():
+        next_state = shared.q.encode(t["next_obs"])
+        for name, select in (("online", lambda a: shared.q.score(next_state, a)), ("target", None)):
+            generator = torch.Generator().set_state(shared.generator.get_state())
+            targets[name] = compute_targets(
+                shared.target1,
+                shared.target2,
+                CEMSampler(),
+                t["next_obs"],
+                t["reward"],
+                t["discount"],
+                generator,
+                select=select,
+            )
+        next_a = targets["online"][1]
         pick_q = torch.sigmoid(shared.q(t["next_obs"], next_a))
         data_q = torch.sigmoid(shared.q(t["obs"], t["action"]))
+    assert (targets["online"][1] != targets["target"][1]).any()
     live = t["discount"] > 0
     expected = float(pick_q[live].mean())
     assert abs(expected - float(pick_q.mean())) > 1e-4  # leaving the ended states out is visible
     m_shared = shared.update(batch)
     m_two = learners[False].update(batch)
     assert (learners[False].cem.calls, shared.cem.calls) == (2, 1)
-    assert m_shared["q/target_mean"] == m_two["q/target_mean"]
+    assert m_shared["q/target_mean"] == pytest.approx(float(targets["online"][0].mean()), abs=1e-7)
+    assert m_two["q/target_mean"] == pytest.approx(float(targets["target"][0].mean()), abs=1e-7)
     assert m_shared["q/policy_action_mean"] == pytest.approx(expected, abs=1e-6)
     assert m_shared["losses/cql_gap"] == pytest.approx(expected - float(data_q.mean()), abs=1e-6)
 
@@ -382,8 +387,17 @@ def test_a_shared_search_with_conservative_policy_adds_each_live_pick_as_one_mor
     }
     t = learner.batch_to_tensors(batch)
     generator = torch.Generator().set_state(learner.generator.get_state())
+    with torch.no_grad():
+        next_state = q.encode(t["next_obs"])
     _, next_a = compute_targets(
-        learner.target1, learner.target2, CEMSampler(), t["next_obs"], t["reward"], t["discount"], generator
+        learner.target1,
+        learner.target2,
+        CEMSampler(),
+        t["next_obs"],
+        t["reward"],
+        t["discount"],
+        generator,
+        select=lambda a: q.score(next_state, a),
     )
     rand = torch.rand(6, cfg.conservative_samples, 6, generator=generator)  # as the update draws them
     rand[..., :3] = rand[..., :3] * 2 - 1

@@ -80,14 +80,13 @@ class LearnerConfig:
     1.0: 79 / 89 %; the synthetic image test: 0: 0.64, 0.1: 0.62, 1.0: 0.23. Hence 0.1 by default
     and 1.0 for the state diagnosis."""
     shared_search: bool = False
-    """One CEM search per update instead of two: the TD targets' choice at the next states (on the
-    first target network) is also the pick CQL's gap and ``conservative_policy`` push down, scored by
-    the online network at those states; the gap's data term stays at the batch's own states (CQL's
-    two expectations are over the data's states, not one state each). The targets are unchanged; the
-    pick lags the online network by the target network's Polyak average, and next states that end
-    their episode (discount 0) are left out of it. Halves the maximisers' arithmetic, which is most of
-    a state update (docs/results.md, "Agent speed"); with image towers the online network's extra
-    encoding of the next images costs more than the search it saves."""
+    """One CEM search per update instead of two: the online network chooses the TD targets' next
+    actions (Double DQN's rule; both target networks still score them, clipped), and that choice is
+    also the pick CQL's gap and ``conservative_policy`` push down, at the next states (those that end
+    their episode left out); the gap's data term stays at the batch's own states (CQL's two
+    expectations are over the data's states, not one state each). Halves the maximisers' arithmetic,
+    most of a state update; with image towers the online network's extra encoding of the next images
+    costs more than the search it saves. Measured in docs/results.md, "Agent speed"."""
     augment_pad: int = 4
     """Random-shift augmentation of the images by up to this many pixels per view (0 disables it)."""
     precision: Literal["float32", "bfloat16"] = "float32"
@@ -239,6 +238,20 @@ class Learner:
         b = self.batch_to_tensors(batch)
         c = self.config
         obs, next_obs = self.augment(b["obs"]), self.augment(b["next_obs"])
+        select = None
+        if c.shared_search and (c.conservative_policy or c.cql_weight > 0):
+            # the online network chooses the next actions (Double DQN's rule), so the one search is
+            # also its own maximiser's pick, as the two-search learner's CQL term pushes down
+            self.q.train()
+            for part in self.frozen:
+                part.eval()
+            with record_function(PROFILE_SCORE):
+                next_state = self.encode(self.q, next_obs)
+            next_frozen = next_state._replace(embedding=next_state.embedding.detach())
+
+            def select(a: Tensor) -> Tensor:
+                return self.q.score(next_frozen, a)
+
         with record_function(PROFILE_TARGETS):
             target, next_a = compute_targets(
                 self.target1,
@@ -250,6 +263,7 @@ class Learner:
                 self.generator,
                 b.get("mc_return") if c.mc_bound else None,
                 self.encode,
+                select,
             )
         self.q.train()
         for part in self.frozen:
@@ -277,9 +291,9 @@ class Learner:
             all_logits = self.q.score(state, actions)
             shared_pick = uses_pick and c.shared_search
             if shared_pick:
-                # the targets' CEM choice, scored by the online network where it was chosen; next
-                # states that end their episode are left out
-                pick_logits = self.q.score(self.encode(self.q, next_obs), next_a[:, None])[:, 0]
+                # the online network's choice at the next states, where it was chosen; next states
+                # that end their episode are left out
+                pick_logits = self.q.score(next_state, next_a[:, None])[:, 0]
                 pick_weight = (b["discount"] > 0).float()
                 pick_q = (torch.sigmoid(pick_logits) * pick_weight).sum() / pick_weight.sum().clamp_min(1.0)
             elif uses_pick:
