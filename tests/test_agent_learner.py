@@ -15,6 +15,7 @@ from mv_maniskill.agents import (
     build_qnetwork,
     set_deterministic,
 )
+from mv_maniskill.agents.cem import CEMConfig
 from mv_maniskill.agents.collect import QPolicy
 from mv_maniskill.agents.networks import obs_to_tensors
 from mv_maniskill.agents.run import plain_state
@@ -410,3 +411,63 @@ def test_a_shared_search_with_conservative_policy_adds_each_live_pick_as_one_mor
         )
     expected = float((rand_bce + pick_bce) / (6 * 4 + int(live.sum())))
     assert learner.update(batch)["losses/conservative"] == pytest.approx(expected, rel=1e-5)
+
+
+def test_proposing_the_data_s_next_action_keeps_the_targets_at_or_above_its_value():
+    """``propose_data``: the episode's action at each next state joins the targets' search, so the
+    chosen action scores at least as high as it under the choosing network, and the update's targets
+    are those of the search with it; a batch without ``next_action`` is refused in one line."""
+    from mv_maniskill.agents.targets import compute_targets
+
+    set_deterministic(0)
+    q = build_qnetwork(
+        ModelConfig(encoder="state_mlp", embed_dim=16, head_merge="concat", layer_norm=True),
+        1,
+        64,
+        state_dim=5,
+    )
+    cfg = LearnerConfig(batch_size=32, cql_weight=1.0, mc_bound=False, propose_data=True)
+    learner = Learner(q, cfg, CEMSampler(CEMConfig(num_samples=2, num_elites=1, iterations=1)), seed=0)
+    rng = np.random.default_rng(2)
+
+    def obs():
+        return {
+            "state": rng.normal(size=(32, 5)).astype(np.float32),
+            "gripper": np.zeros((32, 1), np.float32),
+        }
+
+    batch = {
+        "obs": obs(),
+        "next_obs": obs(),
+        "action": rng.uniform(0, 1, (32, 6)).astype(np.float32),
+        "next_action": np.concatenate([rng.uniform(-1, 1, (32, 3)), rng.integers(0, 2, (32, 3))], 1).astype(
+            np.float32
+        ),
+        "reward": np.zeros(32, np.float32),
+        "discount": np.full(32, 0.98, np.float32),
+    }
+    t = learner.batch_to_tensors(batch)
+    runs = {}
+    for propose in (False, True):
+        generator = torch.Generator().set_state(learner.generator.get_state())
+        runs[propose] = compute_targets(
+            learner.target1,
+            learner.target2,
+            learner.cem,
+            t["next_obs"],
+            t["reward"],
+            t["discount"],
+            generator,
+            proposals=t["next_action"][:, None] if propose else None,
+        )
+    with torch.no_grad():
+        s1 = learner.target1.encode(t["next_obs"])
+        chosen = learner.target1.score(s1, runs[True][1][:, None])[:, 0]
+        data = learner.target1.score(s1, t["next_action"][:, None])[:, 0]
+        plain = learner.target1.score(s1, runs[False][1][:, None])[:, 0]
+    assert (chosen >= data - 1e-6).all()
+    assert (plain < data - 1e-6).any()  # a 2-sample search alone misses what the data did
+    assert learner.update(batch)["q/target_mean"] == pytest.approx(float(runs[True][0].mean()), abs=1e-7)
+    del batch["next_action"]
+    with pytest.raises(ValueError, match="propose_data needs the batch's next_action"):
+        learner.update(batch)

@@ -47,6 +47,11 @@ def test_sampling_never_crosses_episode_boundaries(tmp_path):
     # terminated only on the last step of each episode
     last = {0: 1, 1: 2, 2: 3, 4: 2, 5: 2}
     np.testing.assert_array_equal(b["terminated"], s % 10 == np.array([last[t] for t in s // 10]))
+    # the episode's action at the next frame, zeros where that frame is its last (no action follows)
+    final = s % 10 == np.array([last[t] for t in s // 10])
+    assert final.any() and (~final).any()
+    np.testing.assert_array_equal(b["next_action"][~final, 0], s2[~final])
+    np.testing.assert_array_equal(b["next_action"][final], 0)
 
 
 def test_restore_online_rebuilds_ring_and_sampling(tmp_path):

@@ -87,6 +87,12 @@ class LearnerConfig:
     expectations are over the data's states, not one state each). Halves the maximisers' arithmetic,
     most of a state update; with image towers the online network's extra encoding of the next images
     costs more than the search it saves. Measured in docs/results.md, "Agent speed"."""
+    propose_data: bool = False
+    """Score the data's own action at each next state (the episode's action there) beside the first
+    iteration of the TD targets' search: the maximum over actions is then never below the value of
+    what the data did there, which a small search misses when the value is peaked around it
+    (``scripts/lab/cem_regret.py --propose-demo``). With ``shared_search`` it is also a candidate for
+    CQL's pick, which then pushes nothing down where the data's action is the best found."""
     augment_pad: int = 4
     """Random-shift augmentation of the images by up to this many pixels per view (0 disables it)."""
     precision: Literal["float32", "bfloat16"] = "float32"
@@ -220,8 +226,9 @@ class Learner:
             "reward": torch.as_tensor(batch["reward"], device=d),
             "discount": torch.as_tensor(batch["discount"], device=d),
         }
-        if "mc_return" in batch:
-            out["mc_return"] = torch.as_tensor(batch["mc_return"], device=d)
+        for key in ("mc_return", "next_action"):
+            if key in batch:
+                out[key] = torch.as_tensor(batch[key], device=d)
         return out
 
     def augment(self, obs: dict[str, Tensor]) -> dict[str, Tensor]:
@@ -237,6 +244,8 @@ class Learner:
         bootstrap ``discount``, optional ``mc_return``); returns scalar metrics."""
         b = self.batch_to_tensors(batch)
         c = self.config
+        if c.propose_data and "next_action" not in b:
+            raise ValueError("learner.propose_data needs the batch's next_action (EpisodeReplay.sample gives it)")
         obs, next_obs = self.augment(b["obs"]), self.augment(b["next_obs"])
         select = None
         if c.shared_search and (c.conservative_policy or c.cql_weight > 0):
@@ -264,6 +273,7 @@ class Learner:
                 b.get("mc_return") if c.mc_bound else None,
                 self.encode,
                 select,
+                b["next_action"][:, None] if c.propose_data else None,
             )
         self.q.train()
         for part in self.frozen:

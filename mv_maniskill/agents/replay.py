@@ -292,7 +292,9 @@ class EpisodeReplay:
 
     def sample(self, batch_size: int) -> dict[str, Any]:
         """A batch: ``obs``, ``action``, ``reward`` (n-step), ``discount`` (bootstrap factor),
-        ``next_obs`` (n steps on), ``terminated``, ``mc_return`` (return-to-go) and ``is_demo``."""
+        ``next_obs`` (n steps on), ``next_action`` (the episode's action there; zeros where the next
+        observation is its last, which no action follows), ``terminated``, ``mc_return``
+        (return-to-go) and ``is_demo``."""
         k, m = self.split(batch_size)
         picks = (self._draw("demos", k) if k else []) + (self._draw("online", m) if m else [])
         if self.state_obs:
@@ -306,6 +308,12 @@ class EpisodeReplay:
             "obs": {key: np.stack([e[key][s] for e, s in picks]) for key in obs_keys},
             "next_obs": {key: np.stack([e[key][n] for (e, _), n in zip(picks, nxt_t)]) for key in obs_keys},
             "action": np.stack([e["action"][s] for e, s in picks]).astype(np.float32),
+            "next_action": np.stack(
+                [
+                    e["action"][n] if n < len(e["action"]) else np.zeros(interface.ACTION_DIM)
+                    for (e, _), n in zip(picks, nxt_t)
+                ]
+            ).astype(np.float32),
             "reward": np.array([e["nstep_reward"][s] for e, s in picks], np.float32),
             "discount": np.array([e["nstep_discount"][s] for e, s in picks], np.float32),
             "terminated": np.array([e["terminated"][s] for e, s in picks], bool),

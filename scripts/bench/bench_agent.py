@@ -60,6 +60,7 @@ def fake_batch(
         "obs": fake_obs(b, v, res, depth, rng, state_dim),
         "next_obs": fake_obs(b, v, res, depth, rng, state_dim),
         "action": rng.uniform(0, 1, (b, 6)).astype(np.float32),
+        "next_action": rng.uniform(0, 1, (b, 6)).astype(np.float32),
         "reward": np.full(b, -0.005, np.float32),
         "discount": np.where(rng.random(b) < 0.3, 0.0, 0.98).astype(np.float32),
         "mc_return": rng.uniform(0, 0.5, b).astype(np.float32),
