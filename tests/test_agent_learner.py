@@ -1,5 +1,6 @@
 """Learner: checkpoint round trips and deterministic resume on fixed replay contents."""
 
+import copy
 import io
 
 import numpy as np
@@ -281,142 +282,12 @@ def test_an_update_of_a_moved_head_trains_the_weights_of_the_offsets_after_the_m
     assert float((after[:, 22:] - before[:, 22:]).abs().max()) > 0
 
 
-class CountingCEM(CEMSampler):
-    """The real sampler, counting its searches."""
-
-    calls = 0
-
-    def select(self, *args, **kwargs):
-        self.calls += 1
-        return super().select(*args, **kwargs)
-
-
-def test_a_shared_search_lets_the_online_network_choose_and_pushes_down_its_choice_at_the_next_states():
-    """``shared_search``: one CEM search per update instead of two; the online network chooses the
-    next actions (not the first target network, which here differs from it), both target networks
-    score them as before, and CQL's pick is that choice at the next states, those that end their
-    episode left out."""
-    from mv_maniskill.agents.targets import compute_targets
-
-    rng = np.random.default_rng(0)
-
-    def obs():
-        return {"state": rng.normal(size=(8, 5)).astype(np.float32), "gripper": np.zeros((8, 1), np.float32)}
-
-    batch = {
-        "obs": obs(),
-        "next_obs": obs(),
-        "action": rng.uniform(0, 1, (8, 6)).astype(np.float32),
-        "reward": np.zeros(8, np.float32),
-        "discount": np.array([0.98, 0, 0.98, 0.98, 0, 0.98, 0.98, 0.98], np.float32),
-    }
-    learners = {}
-    for shared in (False, True):
-        set_deterministic(0)
-        q = build_qnetwork(
-            ModelConfig(encoder="state_mlp", embed_dim=16, head_merge="concat", layer_norm=True),
-            1,
-            64,
-            state_dim=5,
-        )
-        cfg = LearnerConfig(batch_size=8, cql_weight=1.0, mc_bound=False, shared_search=shared)
-        learners[shared] = Learner(q, cfg, CountingCEM(), seed=3)
-        with torch.no_grad():  # the first target network lags: it no longer chooses what the online one does
-            for p in learners[shared].target1.parameters():
-                p.add_(torch.randn(p.shape, generator=torch.Generator().manual_seed(p.numel())))
-    shared = learners[True]
-    # both learners' searches, replayed from the generator state before the update
-    t = shared.batch_to_tensors(batch)
-    targets = {}
-    with torch.no_grad():
-        next_state = shared.q.encode(t["next_obs"])
-        for name, select in (("online", lambda a: shared.q.score(next_state, a)), ("target", None)):
-            generator = torch.Generator().set_state(shared.generator.get_state())
-            targets[name] = compute_targets(
-                shared.target1,
-                shared.target2,
-                CEMSampler(),
-                t["next_obs"],
-                t["reward"],
-                t["discount"],
-                generator,
-                select=select,
-            )
-        next_a = targets["online"][1]
-        pick_q = torch.sigmoid(shared.q(t["next_obs"], next_a))
-        data_q = torch.sigmoid(shared.q(t["obs"], t["action"]))
-    assert (targets["online"][1] != targets["target"][1]).any()
-    live = t["discount"] > 0
-    expected = float(pick_q[live].mean())
-    assert abs(expected - float(pick_q.mean())) > 1e-4  # leaving the ended states out is visible
-    m_shared = shared.update(batch)
-    m_two = learners[False].update(batch)
-    assert (learners[False].cem.calls, shared.cem.calls) == (2, 1)
-    assert m_shared["q/target_mean"] == pytest.approx(float(targets["online"][0].mean()), abs=1e-7)
-    assert m_two["q/target_mean"] == pytest.approx(float(targets["target"][0].mean()), abs=1e-7)
-    assert m_shared["q/policy_action_mean"] == pytest.approx(expected, abs=1e-6)
-    assert m_shared["losses/cql_gap"] == pytest.approx(expected - float(data_q.mean()), abs=1e-6)
-
-
-def test_a_shared_search_with_conservative_policy_adds_each_live_pick_as_one_more_sample():
-    """With ``conservative_policy`` the shared picks (at live next states) join the random actions in
-    the conservative term's mean, as the two-search learner's own picks do."""
-    import torch.nn.functional as F
-
-    from mv_maniskill.agents.targets import compute_targets
-
-    set_deterministic(0)
-    q = build_qnetwork(
-        ModelConfig(encoder="state_mlp", embed_dim=16, head_merge="concat", layer_norm=True),
-        1,
-        64,
-        state_dim=5,
-    )
-    cfg = LearnerConfig(batch_size=6, cql_weight=0.0, conservative_policy=True, shared_search=True)
-    learner = Learner(q, cfg, CEMSampler(), seed=1)
-    rng = np.random.default_rng(1)
-
-    def obs():
-        return {"state": rng.normal(size=(6, 5)).astype(np.float32), "gripper": np.ones((6, 1), np.float32)}
-
-    batch = {
-        "obs": obs(),
-        "next_obs": obs(),
-        "action": rng.uniform(0, 1, (6, 6)).astype(np.float32),
-        "reward": np.zeros(6, np.float32),
-        "discount": np.array([0.98, 0.98, 0, 0.98, 0.98, 0], np.float32),
-    }
-    t = learner.batch_to_tensors(batch)
-    generator = torch.Generator().set_state(learner.generator.get_state())
-    with torch.no_grad():
-        next_state = q.encode(t["next_obs"])
-    _, next_a = compute_targets(
-        learner.target1,
-        learner.target2,
-        CEMSampler(),
-        t["next_obs"],
-        t["reward"],
-        t["discount"],
-        generator,
-        select=lambda a: q.score(next_state, a),
-    )
-    rand = torch.rand(6, cfg.conservative_samples, 6, generator=generator)  # as the update draws them
-    rand[..., :3] = rand[..., :3] * 2 - 1
-    rand[..., 3:] = (rand[..., 3:] < torch.tensor([0.5, 0.5, cfg.conservative_terminate_prob])).float()
-    with torch.no_grad():
-        rand_bce = F.binary_cross_entropy_with_logits(q(t["obs"], rand), torch.zeros(6, 4), reduction="sum")
-        live = t["discount"] > 0
-        pick_bce = F.binary_cross_entropy_with_logits(
-            q(t["next_obs"], next_a)[live], torch.zeros(int(live.sum())), reduction="sum"
-        )
-    expected = float((rand_bce + pick_bce) / (6 * 4 + int(live.sum())))
-    assert learner.update(batch)["losses/conservative"] == pytest.approx(expected, rel=1e-5)
-
-
-def test_proposing_the_data_s_next_action_keeps_the_targets_at_or_above_its_value():
+def test_proposing_the_data_s_actions_keeps_both_maximisers_at_or_above_their_value():
     """``propose_data``: the episode's action at each next state joins the targets' search, so the
     chosen action scores at least as high as it under the choosing network, and the update's targets
-    are those of the search with it; a batch without ``next_action`` is refused in one line."""
+    are those of the search with it; the batch's own action joins CQL's pick, so the gap is never
+    negative and above the same search's without it; a batch without ``next_action`` is refused
+    in one line."""
     from mv_maniskill.agents.targets import compute_targets
 
     set_deterministic(0)
@@ -467,7 +338,13 @@ def test_proposing_the_data_s_next_action_keeps_the_targets_at_or_above_its_valu
         plain = learner.target1.score(s1, runs[False][1][:, None])[:, 0]
     assert (chosen >= data - 1e-6).all()
     assert (plain < data - 1e-6).any()  # a 2-sample search alone misses what the data did
-    assert learner.update(batch)["q/target_mean"] == pytest.approx(float(runs[True][0].mean()), abs=1e-7)
+    plain_learner = copy.deepcopy(learner)
+    plain_learner.config = LearnerConfig(batch_size=32, cql_weight=1.0, mc_bound=False)
+    metrics = learner.update(batch)
+    assert metrics["q/target_mean"] == pytest.approx(float(runs[True][0].mean()), abs=1e-7)
+    assert metrics["losses/cql_gap"] >= 0  # each state's pick scores at least as the data's action
+    # the same samples without the data's actions (proposals draw nothing): a pick below the data's
+    assert plain_learner.update(batch)["losses/cql_gap"] < metrics["losses/cql_gap"]
     del batch["next_action"]
     with pytest.raises(ValueError, match="propose_data needs the batch's next_action"):
         learner.update(batch)

@@ -18,7 +18,6 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 from torch.profiler import record_function
 
@@ -79,20 +78,12 @@ class LearnerConfig:
     100 held-out episodes, 32 / 64 CEM samples when acting): 0: 51 / 40 %, 0.1: 69 / 77 %,
     1.0: 79 / 89 %; the synthetic image test: 0: 0.64, 0.1: 0.62, 1.0: 0.23. Hence 0.1 by default
     and 1.0 for the state diagnosis."""
-    shared_search: bool = False
-    """One CEM search per update instead of two: the online network chooses the TD targets' next
-    actions (Double DQN's rule; both target networks still score them, clipped), and that choice is
-    also the pick CQL's gap and ``conservative_policy`` push down, at the next states (those that end
-    their episode left out); the gap's data term stays at the batch's own states (CQL's two
-    expectations are over the data's states, not one state each). Halves the maximisers' arithmetic,
-    most of a state update; with image towers the online network's extra encoding of the next images
-    costs more than the search it saves. Measured in docs/results.md, "Agent speed"."""
     propose_data: bool = False
-    """Score the data's own action at each next state (the episode's action there) beside the first
-    iteration of the TD targets' search: the maximum over actions is then never below the value of
-    what the data did there, which a small search misses when the value is peaked around it
-    (``scripts/lab/cem_regret.py --propose-demo``). With ``shared_search`` it is also a candidate for
-    CQL's pick, which then pushes nothing down where the data's action is the best found."""
+    """Propose the data's own actions to both maximisers, beside their first iteration: the
+    episode's action at each next state to the TD targets' search, and the batch's action to CQL's
+    pick. The maximum over actions is then never below the value of what the data did, which a small
+    search misses when the value is peaked around it (``scripts/lab/cem_regret.py --propose-demo``),
+    and CQL's gap pushes down only actions that score above the data's."""
     augment_pad: int = 4
     """Random-shift augmentation of the images by up to this many pixels per view (0 disables it)."""
     precision: Literal["float32", "bfloat16"] = "float32"
@@ -245,24 +236,12 @@ class Learner:
         b = self.batch_to_tensors(batch)
         c = self.config
         if c.propose_data and "next_action" not in b:
-            raise ValueError("learner.propose_data needs the batch's next_action (EpisodeReplay.sample gives it)")
+            raise ValueError(
+                "learner.propose_data needs the batch's next_action (EpisodeReplay.sample gives it)"
+            )
         obs, next_obs = self.augment(b["obs"]), self.augment(b["next_obs"])
-        select = None
-        if c.shared_search and (c.conservative_policy or c.cql_weight > 0):
-            # the online network chooses the next actions (Double DQN's rule), so the one search is
-            # also its own maximiser's pick, as the two-search learner's CQL term pushes down
-            self.q.train()
-            for part in self.frozen:
-                part.eval()
-            with record_function(PROFILE_SCORE):
-                next_state = self.encode(self.q, next_obs)
-            next_frozen = next_state._replace(embedding=next_state.embedding.detach())
-
-            def select(a: Tensor) -> Tensor:
-                return self.q.score(next_frozen, a)
-
         with record_function(PROFILE_TARGETS):
-            target, next_a = compute_targets(
+            target, _ = compute_targets(
                 self.target1,
                 self.target2,
                 self.cem,
@@ -272,7 +251,6 @@ class Learner:
                 self.generator,
                 b.get("mc_return") if c.mc_bound else None,
                 self.encode,
-                select,
                 b["next_action"][:, None] if c.propose_data else None,
             )
         self.q.train()
@@ -290,48 +268,34 @@ class Learner:
             rand[..., 3:] = (rand[..., 3:] < on).float()
             actions = torch.cat([actions, rand], 1)
         uses_pick = c.conservative_policy or c.cql_weight > 0  # CEM's pick joins the scored actions
-        if uses_pick and not c.shared_search:
+        if uses_pick:
             frozen = state._replace(embedding=state.embedding.detach())
             with torch.no_grad(), record_function(PROFILE_PICK):
                 picked, _ = self.cem.select(
-                    lambda a: self.q.score(frozen, a), len(target), self.generator, self.device
+                    lambda a: self.q.score(frozen, a),
+                    len(target),
+                    self.generator,
+                    self.device,
+                    b["action"][:, None] if c.propose_data else None,
                 )
             actions = torch.cat([actions, picked[:, None]], 1)
         with record_function(PROFILE_SCORE):
             all_logits = self.q.score(state, actions)
-            shared_pick = uses_pick and c.shared_search
-            if shared_pick:
-                # the online network's choice at the next states, where it was chosen; next states
-                # that end their episode are left out
-                pick_logits = self.q.score(next_state, next_a[:, None])[:, 0]
-                pick_weight = (b["discount"] > 0).float()
-                pick_q = (torch.sigmoid(pick_logits) * pick_weight).sum() / pick_weight.sum().clamp_min(1.0)
-            elif uses_pick:
-                pick_q = torch.sigmoid(all_logits[:, -1]).mean()
         logits = all_logits[:, 0]
         loss = td_loss = q_loss(logits, target)
         metrics: dict[str, float] = {}
         if c.conservative_weight > 0:
             end = all_logits.shape[1] if c.conservative_policy else 1 + c.conservative_samples
             cons = q_loss(all_logits[:, 1:end], torch.zeros_like(all_logits[:, 1:end]))
-            if shared_pick and c.conservative_policy:  # each pick one more sample of the mean
-                pick_cons = F.binary_cross_entropy_with_logits(
-                    pick_logits, torch.zeros_like(pick_logits), weight=pick_weight, reduction="sum"
-                )
-                samples = all_logits[:, 1:end].numel()
-                cons = (cons * samples + pick_cons) / (samples + pick_weight.sum())
             loss = td_loss + c.conservative_weight * cons
             metrics["losses/conservative"] = float(cons.detach())
             metrics["q/random_action_mean"] = float(
                 torch.sigmoid(all_logits[:, 1 : 1 + c.conservative_samples].detach()).mean()
             )
         if uses_pick:
-            metrics["q/policy_action_mean"] = float(pick_q.detach())
+            metrics["q/policy_action_mean"] = float(torch.sigmoid(all_logits[:, -1].detach()).mean())
         if c.cql_weight > 0:
-            if shared_pick:  # CQL's two expectations over the data's states: the picks', the data's
-                gap = pick_q - torch.sigmoid(logits).mean()
-            else:
-                gap = (torch.sigmoid(all_logits[:, -1]) - torch.sigmoid(logits)).mean()
+            gap = (torch.sigmoid(all_logits[:, -1]) - torch.sigmoid(logits)).mean()
             loss = loss + c.cql_weight * gap
             metrics["losses/cql_gap"] = float(gap.detach())
         self.optimizer.zero_grad(set_to_none=True)

@@ -75,22 +75,19 @@ def compute_targets(
     generator: torch.Generator,
     mc_return: Tensor | None = None,
     encode: Callable[[QNetwork, Mapping[str, Tensor]], object] | None = None,
-    select: Callable[[Tensor], Tensor] | None = None,
     proposals: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """TD targets (B,) and the CEM-chosen next actions (B, 6) for a batch of (n-step) transitions.
 
     ``mc_return`` (B,), when given, is the Monte-Carlo lower bound of the targets; ``encode(net,
-    obs)`` encodes the next observations (default ``net.encode(obs)``); ``select``, when given, is
-    the score CEM maximises to choose the next actions (default the first target network's);
-    ``proposals`` (B, P, 6), when given, are scored beside CEM's first iteration.
+    obs)`` encodes the next observations (default ``net.encode(obs)``); ``proposals`` (B, P, 6), when
+    given, are scored beside CEM's first iteration.
     """
     encode = encode or (lambda net, obs: net.encode(obs))
     s1 = encode(target1, next_obs)
     s2 = encode(target2, next_obs)
     batch = reward.shape[0]
-    select = select or (lambda a: target1.score(s1, a))
-    next_a, _ = cem.select(select, batch, generator, reward.device, proposals)
+    next_a, _ = cem.select(lambda a: target1.score(s1, a), batch, generator, reward.device, proposals)
     q1 = torch.sigmoid(target1.score(s1, next_a[:, None])[:, 0])
     q2 = torch.sigmoid(target2.score(s2, next_a[:, None])[:, 0])
     y = td_targets(reward, discount, q1, q2)
