@@ -6,7 +6,9 @@ so any layer may raise it and every command prints it the same way."""
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 from collections.abc import Callable
 
 
@@ -19,11 +21,19 @@ USER_ERRORS: tuple[type[BaseException], ...] = (ValueError, FileNotFoundError, F
 match, not enough memory); anything else is a bug and keeps its traceback."""
 
 
+def _terminated(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
 def run_cli(prog: str, fn: Callable[[], object], interrupted: str | Callable[[], str] = "interrupted") -> int:
-    """Run ``fn`` and return the exit code: 0, 2 for a user error (one line), 130 on Ctrl-C.
+    """Run ``fn`` and return the exit code: 0, 2 for a user error (one line), 130 on Ctrl-C or a
+    ``kill`` (SIGTERM takes the Ctrl-C path, so the command closes what it opened, its env workers
+    and files, instead of dying with them mid-write).
 
     ``interrupted`` is the Ctrl-C line, or a function that writes it once ``fn`` has stopped (to name
     what ``fn`` had made by then, such as the run folder to resume)."""
+    main = threading.current_thread() is threading.main_thread()
+    before = signal.signal(signal.SIGTERM, _terminated) if main else None
     try:
         fn()
     except KeyboardInterrupt:
@@ -34,4 +44,7 @@ def run_cli(prog: str, fn: Callable[[], object], interrupted: str | Callable[[],
         lines = str(e).strip().splitlines()
         print(f"{prog}: error: {lines[0] if lines else type(e).__name__}", file=sys.stderr)
         return 2
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, before)
     return 0

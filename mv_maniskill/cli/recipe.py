@@ -477,14 +477,11 @@ def main(argv: list[str] | None = None) -> int:
         if cfg.print_args is not None:
             print("\n".join(qlearn_args(cfg, cfg.print_args)))
             return
-        before = signal.signal(signal.SIGTERM, _interrupt)  # a kill stops the stages' commands too
-        try:
+        try:  # a kill is a Ctrl-C here (run_cli), which stops the stages' commands too
             stages = run_recipe(cfg)
         except StageFailed as e:
             failed.append(str(e))
             return
-        finally:
-            signal.signal(signal.SIGTERM, before)
         print(stages.path.read_text(), end="")
 
     code = run_cli(
@@ -496,10 +493,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mv-recipe: error: {failed[0]}; the same command resumes it", file=sys.stderr)
         return 1
     return code
-
-
-def _interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
 
 
 if __name__ == "__main__":
