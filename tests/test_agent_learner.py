@@ -282,12 +282,11 @@ def test_an_update_of_a_moved_head_trains_the_weights_of_the_offsets_after_the_m
     assert float((after[:, 22:] - before[:, 22:]).abs().max()) > 0
 
 
-def test_proposing_the_data_s_actions_keeps_both_maximisers_at_or_above_their_value():
+def test_proposing_the_data_s_next_action_keeps_the_targets_at_or_above_its_value():
     """``propose_data``: the episode's action at each next state joins the targets' search, so the
     chosen action scores at least as high as it under the choosing network, and the update's targets
-    are those of the search with it; the batch's own action joins CQL's pick, so the gap is never
-    negative and above the same search's without it; a batch without ``next_action`` is refused
-    in one line."""
+    are those of the search with it; CQL's pick is the same search's as without it (the proposals
+    draw nothing); a batch without ``next_action`` is refused in one line."""
     from mv_maniskill.agents.targets import compute_targets
 
     set_deterministic(0)
@@ -342,9 +341,9 @@ def test_proposing_the_data_s_actions_keeps_both_maximisers_at_or_above_their_va
     plain_learner.config = LearnerConfig(batch_size=32, cql_weight=1.0, mc_bound=False)
     metrics = learner.update(batch)
     assert metrics["q/target_mean"] == pytest.approx(float(runs[True][0].mean()), abs=1e-7)
-    assert metrics["losses/cql_gap"] >= 0  # each state's pick scores at least as the data's action
-    # the same samples without the data's actions (proposals draw nothing): a pick below the data's
-    assert plain_learner.update(batch)["losses/cql_gap"] < metrics["losses/cql_gap"]
+    plain = plain_learner.update(batch)
+    assert plain["q/policy_action_mean"] == metrics["q/policy_action_mean"]
+    assert plain["q/target_mean"] != metrics["q/target_mean"]
     del batch["next_action"]
     with pytest.raises(ValueError, match="propose_data needs the batch's next_action"):
         learner.update(batch)

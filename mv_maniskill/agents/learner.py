@@ -79,11 +79,12 @@ class LearnerConfig:
     1.0: 79 / 89 %; the synthetic image test: 0: 0.64, 0.1: 0.62, 1.0: 0.23. Hence 0.1 by default
     and 1.0 for the state diagnosis."""
     propose_data: bool = False
-    """Propose the data's own actions to both maximisers, beside their first iteration: the
-    episode's action at each next state to the TD targets' search, and the batch's action to CQL's
-    pick. The maximum over actions is then never below the value of what the data did, which a small
-    search misses when the value is peaked around it (``scripts/lab/cem_regret.py --propose-demo``),
-    and CQL's gap pushes down only actions that score above the data's."""
+    """Score the data's own action at each next state (the episode's action there) beside the first
+    iteration of the TD targets' search: the maximum over actions is then never below the value of
+    what the data did, which a small search misses when the value is peaked around it
+    (``scripts/lab/cem_regret.py --propose-demo``). CQL's pick gets no such proposal: it must push
+    down what the acting maximiser, which has none, would choose (with the batch's action proposed to
+    it as well, Stacking I's offline state agent fell to 12 %; docs/results.md, "Agent speed")."""
     augment_pad: int = 4
     """Random-shift augmentation of the images by up to this many pixels per view (0 disables it)."""
     precision: Literal["float32", "bfloat16"] = "float32"
@@ -276,7 +277,6 @@ class Learner:
                     len(target),
                     self.generator,
                     self.device,
-                    b["action"][:, None] if c.propose_data else None,
                 )
             actions = torch.cat([actions, picked[:, None]], 1)
         with record_function(PROFILE_SCORE):
