@@ -3,7 +3,7 @@
 Usage: .venv/bin/python scripts/bench/bench_agent.py [--resolution 64] [--threads 1] [--repeats 5]
           [--precision float32 bfloat16] [--encoders mv_dropout state_mlp] [--towers strided]
           [--embed-dim 64] [--head-hidden 0 128] [--head-merge add] [--cql-weight 0] [--n-step 1]
-          [--cem 32x3 16x2] [--batch 32 128] [--rounds 3] [--profile]
+          [--cem 32x3 16x2] [--propose-data off on] [--batch 32 128] [--rounds 3] [--profile]
 
 The state agent's settings (embed 256, concat head, canonical actions, CQL 1.0, 3-step returns):
   scripts/bench/bench_agent.py --encoders state_mlp --embed-dim 256 --head-merge concat --cql-weight 1
@@ -104,6 +104,9 @@ def main() -> None:
     p.add_argument("--n-step", type=int, default=1)
     p.add_argument("--state-dim", type=int, default=16, help="state size for state_mlp (Stacking I's)")
     p.add_argument("--cem", nargs="+", default=["32x3"], help="learner CEM settings, SAMPLESxITERATIONS")
+    p.add_argument(
+        "--propose-data", nargs="+", default=["off"], choices=["off", "on"], help="the learner's propose_data"
+    )
     p.add_argument("--batch", nargs="+", type=int, default=[32, 128])
     p.add_argument("--profile", action="store_true", help="also print ms per update of each part")
     args = p.parse_args()
@@ -115,13 +118,13 @@ def main() -> None:
     )
     batch_cols = " ".join(f"{'updates/s b' + str(b):>15}" for b in args.batch)
     print(
-        f"{'encoder':<12} {'tower':<15} {'precision':<9} {'hidden':>6} {'cem':>5} {batch_cols} "
+        f"{'encoder':<12} {'tower':<15} {'precision':<9} {'hidden':>6} {'cem':>5} {'propose':>7} {batch_cols} "
         f"{'act ms 1 env':>8} {'2 envs':>8} {'8 envs':>8}"
     )
     names = args.encoders or [n for n in ENCODERS if n not in PRIVILEGED_ENCODERS]
     rows = []
-    for name, tower, precision, hidden, cem in itertools.product(
-        names, args.towers, args.precision, args.head_hidden, args.cem
+    for name, tower, precision, hidden, cem, propose in itertools.product(
+        names, args.towers, args.precision, args.head_hidden, args.cem, args.propose_data
     ):
         v = 1 if name in SINGLE_VIEW_ENCODERS else 3
         state_dim = args.state_dim if name in PRIVILEGED_ENCODERS else None
@@ -143,7 +146,12 @@ def main() -> None:
             args.resolution,
             state_dim=state_dim,
         ).to(args.device)
-        cfg = LearnerConfig(precision=precision, cql_weight=args.cql_weight, n_step=args.n_step)
+        cfg = LearnerConfig(
+            precision=precision,
+            cql_weight=args.cql_weight,
+            n_step=args.n_step,
+            propose_data=propose == "on",
+        )
         learner = Learner(qnet, cfg, CEMSampler(cem_cfg))
         policy = QPolicy(qnet, CEMSampler(cem_cfg), torch.Generator().manual_seed(0))
         batches = [fake_batch(b, v, args.resolution, qnet.uses_depth, rng, state_dim) for b in args.batch]
@@ -152,7 +160,7 @@ def main() -> None:
         jobs += [functools.partial(policy.act, o) for o in obs]
         for job in jobs:
             job()  # warm-up
-        label = f"{name:<12} {tower:<15} {learner.precision:<9} {hidden or args.embed_dim:>6} {cem:>5}"
+        label = f"{name:<12} {tower:<15} {learner.precision:<9} {hidden or args.embed_dim:>6} {cem:>5} {propose:>7}"
         rows.append((label, jobs, [[] for _ in jobs]))
     # rounds over all rows in turn, so that load from elsewhere on the machine hits every row alike
     for _ in range(args.rounds):
