@@ -83,8 +83,8 @@ class LearnerConfig:
     iteration of the TD targets' search: the maximum over actions is then never below the value of
     what the data did, which a small search misses when the value is peaked around it
     (``scripts/lab/cem_regret.py --propose-demo``). CQL's pick gets no such proposal: it must push
-    down what the acting maximiser, which has none, would choose (with the batch's action proposed to
-    it as well, Stacking I's offline state agent fell to 12 %; docs/results.md, "Agent speed")."""
+    down what the acting maximiser, which has none, would choose (proposing the batch's action to it
+    as well cost the state agent most of its success: docs/results.md, "Agent speed")."""
     augment_pad: int = 4
     """Random-shift augmentation of the images by up to this many pixels per view (0 disables it)."""
     precision: Literal["float32", "bfloat16"] = "float32"
@@ -233,7 +233,7 @@ class Learner:
 
     def update(self, batch: dict[str, Any]) -> dict[str, float]:
         """One gradient step on a batch of :meth:`EpisodeReplay.sample` (n-step ``reward`` and its
-        bootstrap ``discount``, optional ``mc_return``); returns scalar metrics."""
+        bootstrap ``discount``, optional ``mc_return`` and ``next_action``); returns scalar metrics."""
         b = self.batch_to_tensors(batch)
         c = self.config
         if c.propose_data and "next_action" not in b:
@@ -273,10 +273,7 @@ class Learner:
             frozen = state._replace(embedding=state.embedding.detach())
             with torch.no_grad(), record_function(PROFILE_PICK):
                 picked, _ = self.cem.select(
-                    lambda a: self.q.score(frozen, a),
-                    len(target),
-                    self.generator,
-                    self.device,
+                    lambda a: self.q.score(frozen, a), len(target), self.generator, self.device
                 )
             actions = torch.cat([actions, picked[:, None]], 1)
         with record_function(PROFILE_SCORE):
