@@ -522,6 +522,7 @@ def test_a_start_that_fails_leaves_nothing_and_ctrl_c_says_start_again(demos, tm
     assert not (tmp_path / "c").exists()
 
 
+@pytest.mark.heavy
 def test_a_kill_takes_the_ctrl_c_path_and_the_run_resumes(tmp_path):
     """SIGTERM (``kill``, a scheduler's stop) during training: the same one-line message and exit
     status 130 as Ctrl-C, no traceback from the trainer or its env workers, and the last periodic
