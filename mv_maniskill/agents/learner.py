@@ -83,8 +83,9 @@ class LearnerConfig:
     iteration of the TD targets' search: the maximum over actions is then never below the value of
     what the data did, which a small search misses when the value is peaked around it
     (``scripts/lab/cem_regret.py --propose-demo``). CQL's pick gets no such proposal: it must push
-    down what the acting maximiser, which has none, would choose (proposing the batch's action to it
-    as well cost the state agent most of its success: docs/results.md, "Agent speed")."""
+    down what the acting maximiser, which has none, would choose, and with the data's action among
+    its candidates it would push nothing down wherever that action scores best (measured in
+    docs/results.md, "Agent speed")."""
     augment_pad: int = 4
     """Random-shift augmentation of the images by up to this many pixels per view (0 disables it)."""
     precision: Literal["float32", "bfloat16"] = "float32"
