@@ -7,6 +7,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -108,20 +109,16 @@ def test_train_resume_and_errors(tmp_path, capsys):
     assert "not an episode folder" in capsys.readouterr().err and not bad.exists()
 
 
+def train_command(tmp_path: Path, name: str) -> list[str]:
+    """mv-train of ``TINY`` as its own process, run ``tmp_path / name``, a checkpoint every 40 steps."""
+    cmd = [sys.executable, "-m", "mv_maniskill.cli.train", *TINY, "--output-dir", str(tmp_path)]
+    return cmd + ["--run-name", name, "--eval-interval", "100000", "--checkpoint-interval", "40"]
+
+
 @pytest.mark.heavy
 def test_kill_and_resume(tmp_path):
     run = tmp_path / "k"
-    cmd = [
-        sys.executable,
-        "-m",
-        "mv_maniskill.cli.train",
-        *TINY,
-        "--output-dir",
-        str(tmp_path),
-        "--run-name",
-        "k",
-    ]
-    cmd += ["--eval-interval", "100000", "--checkpoint-interval", "40"]
+    cmd = train_command(tmp_path, "k")
     proc = subprocess.Popen(
         [*cmd, "--total-env-steps", "100000"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
     )
@@ -149,6 +146,39 @@ def test_kill_and_resume(tmp_path):
     after = ckpt(run)
     assert after["env_steps"] >= target and after["learner"]["updates"] >= before["learner"]["updates"] + 60
     assert after["episodes_written"] == check_folder(run)
+
+
+@pytest.mark.heavy
+def test_a_sigterm_takes_the_ctrl_c_path_and_the_run_resumes(tmp_path):
+    """SIGTERM (``kill``, a scheduler's stop) during training: the same one-line message and exit
+    status 130 as Ctrl-C, no traceback from the trainer or its env workers, and the last periodic
+    checkpoint resumes (the hard kill above loses the work since it; this stop closes cleanly)."""
+    run = tmp_path / "t"
+    cmd = train_command(tmp_path, "t")
+    job = subprocess.Popen(
+        [*cmd, "--total-env-steps", "100000"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    deadline = time.monotonic() + 240
+    while not (run / "checkpoint.pt").exists() and job.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert job.poll() is None, job.communicate()
+    job.send_signal(signal.SIGTERM)
+    _, err = job.communicate(timeout=120)
+    assert job.returncode == 130, err
+    assert "Traceback" not in err and "Error" not in err, err
+    assert err.strip().splitlines()[-1] == (
+        f"mv-train: interrupted; resume from the last checkpoint with --resume {run} (the same flags)"
+    )
+    steps = ckpt(run)["env_steps"]
+    assert steps >= 40
+    done = subprocess.run(
+        [*cmd, "--resume", str(run), "--total-env-steps", str(steps + 8)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout.strip().splitlines()[-1])["env_steps"] >= steps + 8
 
 
 def test_unknown_tower_is_one_line(tmp_path, capsys):

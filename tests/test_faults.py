@@ -522,55 +522,6 @@ def test_a_start_that_fails_leaves_nothing_and_ctrl_c_says_start_again(demos, tm
     assert not (tmp_path / "c").exists()
 
 
-@pytest.mark.heavy
-def test_a_kill_takes_the_ctrl_c_path_and_the_run_resumes(tmp_path):
-    """SIGTERM (``kill``, a scheduler's stop) during training: the same one-line message and exit
-    status 130 as Ctrl-C, no traceback from the trainer or its env workers, and the last periodic
-    checkpoint resumes."""
-    import signal
-
-    run = tmp_path / "k"
-    cmd = [
-        sys.executable,
-        "-m",
-        "mv_maniskill.cli.train",
-        *TINY,
-        "--output-dir",
-        str(tmp_path),
-        "--run-name",
-        "k",
-    ]
-    job = subprocess.Popen(
-        cmd + ["--total-env-steps", "100000", "--checkpoint-interval", "40"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    deadline = time.monotonic() + 240
-    while not (run / "checkpoint.pt").exists() and job.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.5)
-    assert job.poll() is None, job.communicate()
-    job.send_signal(signal.SIGTERM)
-    _, err = job.communicate(timeout=120)
-    assert job.returncode == 130, err
-    assert "Traceback" not in err and "Error" not in err, err
-    assert err.strip().splitlines()[-1] == (
-        f"mv-train: interrupted; resume from the last checkpoint with --resume {run} (the same flags)"
-    )
-    steps = read_checkpoint(run / "checkpoint.pt")["env_steps"]
-    assert steps >= 40
-    done = subprocess.run(
-        cmd[:3]
-        + TINY
-        + ["--checkpoint-interval", "40", "--resume", str(run), "--total-env-steps", str(steps + 8)],
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
-    assert done.returncode == 0, done.stderr
-    assert json.loads(done.stdout.strip().splitlines()[-1])["env_steps"] >= steps + 8
-
-
 def test_an_exported_checkpoint_is_named_when_resumed(run_dir, tmp_path, capsys):
     run = copy_run(run_dir, tmp_path / "slim")
     ck = read_checkpoint(run / "checkpoint.pt")
