@@ -446,3 +446,71 @@ def test_moved_encoder_needs_the_concat_head():
     with pytest.raises(UsageError, match="needs --head-merge concat"):
         ModelConfig(encoder="state_mlp_moved", head_merge="add").validate()
     ModelConfig(encoder="state_mlp_moved", head_merge="concat").validate()
+
+
+@pytest.mark.parametrize("task", ["MVInsertion-v1", "MVStackSmall-v1"])
+def test_sorted_state_puts_the_block_the_demonstrator_picks_first_and_keeps_it_first_while_held(task):
+    """state_mlp_sorted re-orders the interchangeable blocks: on real episodes of the demonstrator the
+    first block is, at the start, the one its solution chose (the freest, first of equals), and on
+    every step with that block lifted in the closed gripper it is still first; the target object
+    keeps its place and nothing else of the state changes."""
+    from mv_maniskill.agents.encoders import StateMLPSortedEncoder
+    from mv_maniskill.envs import make_env
+    from mv_maniskill.scripted.oracle import LIFT, OPEN, make_policy
+    from mv_maniskill.tasks import block_half
+
+    env = make_env(task, obs_mode="state")
+    half = block_half(task)
+    dim = env.observation_space.shape[-1]
+    enc = StateMLPSortedEncoder(1, 64, 8, state_dim=dim, candidate_half=half)
+    k = enc.num_objects
+    firsts, held_steps = 0, 0
+    for seed in range(6):
+        policy = make_policy(task, "demo", seed=seed)
+        obs, _ = env.reset(seed=seed)
+        policy.reset(seed=seed)
+        for step in range(
+            env.unwrapped.max_episode_steps if hasattr(env.unwrapped, "max_episode_steps") else 60
+        ):
+            a = policy.act(env)
+            state = torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1)
+            s = enc.sort(state)
+            cand = state[0, 4 : 4 + 3 * (k - 1)].reshape(k - 1, 3)
+            chosen = cand[int(policy.solution.chosen[0])]
+            first = s[0, 4:7]
+            if step == 0:
+                firsts += 1
+                assert torch.equal(first, chosen)
+            lifted = chosen[2] > cand[:, 2].min() + 0.03
+            if LIFT <= policy.phase[0] < OPEN and state[0, 0] > 0.5 and lifted:
+                held_steps += 1
+                assert torch.equal(first, chosen)
+            # the same numbers, the candidates permuted, the target and the rest untouched
+            assert torch.equal(s[0, :4], state[0, :4])
+            assert torch.equal(s[0, 4 + 3 * (k - 1) : 4 + 3 * k], state[0, 4 + 3 * (k - 1) : 4 + 3 * k])
+            assert torch.equal(s[0, -3:], state[0, -3:])
+            assert torch.equal(s[0].sort().values, state[0].sort().values)
+            # each block's offset from the tool moves with it
+            t = s[0, 1:4]
+            got = s[0, 4 + 3 * k : 4 + 3 * k + 3 * (k - 1)].reshape(k - 1, 3)
+            torch.testing.assert_close(
+                got, s[0, 4 : 4 + 3 * (k - 1)].reshape(k - 1, 3) - t, atol=1e-5, rtol=0
+            )
+            obs, _, te, tr, _ = env.step(a[0])
+            if bool(te) or bool(tr):
+                break
+    env.close()
+    assert firsts == 6 and held_steps >= 10
+
+
+def test_sorted_encoder_needs_the_tasks_block_size_and_a_layout_with_objects():
+    from mv_maniskill.agents.encoders import StateMLPSortedEncoder
+
+    with pytest.raises(ValueError, match="block half size"):
+        build_qnetwork(ModelConfig(encoder="state_mlp_sorted", embed_dim=8), 1, 64, state_dim=28)
+    with pytest.raises(ValueError, match="1 \\+ 3 \\+ 6K"):
+        StateMLPSortedEncoder(1, 64, 8, state_dim=27, candidate_half=0.025)
+    q = build_qnetwork(
+        ModelConfig(encoder="state_mlp_sorted", embed_dim=8), 1, 64, state_dim=28, candidate_half=0.025
+    )
+    assert q.encoder.mlp[0].in_features == 28

@@ -47,7 +47,7 @@ from mv_maniskill.cli.common import UsageError
 from mv_maniskill.data import EpisodeDir
 from mv_maniskill.envs import BACKENDS
 from mv_maniskill.synthetic import ENV_ID as SYNTHETIC_TASK
-from mv_maniskill.tasks import DEFAULT_RESOLUTION, check_task, is_simulated
+from mv_maniskill.tasks import DEFAULT_RESOLUTION, block_half, check_task, is_simulated
 
 
 # -- config round trip -----------------------------------------------------------------------------
@@ -390,7 +390,8 @@ class TrainConfig:
     def build_qnetwork(self, state_dim: int | None = None):
         """The Q-network this configuration describes (``state_dim`` for ``state_mlp`` and for
         ``state_readout``), on ``device``."""
-        return build_qnetwork(self.model, len(self.views), self.resolution, state_dim).to(self.device)
+        half = block_half(self.task)
+        return build_qnetwork(self.model, len(self.views), self.resolution, state_dim, half).to(self.device)
 
     def to_dict(self) -> dict[str, Any]:
         """Every setting as JSON-able data, as ``config.json`` holds it: the settings of

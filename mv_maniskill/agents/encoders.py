@@ -23,6 +23,7 @@ from mv_maniskill.agents.networks import (
     STATE_SCALE,
     TOWERS,
 )
+from mv_maniskill.scene import grasp_room
 
 
 def resolve_view_mask(view_mask: Tensor | None, batch: int, num_views: int, device: torch.device) -> Tensor:
@@ -444,6 +445,77 @@ class StateMLPMovedEncoder(StateMLPRelEncoder):
         return torch.cat([from_tool, between, -between], 1)
 
 
+class StateMLPSortedEncoder(StateMLPEncoder):
+    """``state_mlp_sorted``: ``state_mlp`` with the interchangeable blocks in one canonical order. For
+    diagnosis only, as ``state_mlp``. Insertion's three blocks and Stacking II's six come in the
+    actors' order, and the demonstrations pick one by a rule on all of their positions (the freest,
+    :func:`mv_maniskill.scene.freest_block`, the first of equals): a network reading a fixed order
+    must learn that selection and bind each block's x, y and z together before the value of reaching
+    can be sharp, and a greedy agent that mixes two blocks' coordinates heads for neither. Here the
+    candidates are re-ordered in every state before the MLP reads them: the held one first (gripper
+    closed: the one nearest the tool), then by grasp room, most first, equals in the actors' order,
+    so at the start of an episode the first block is the one the scripted policies pick. The last
+    object (the fixture, the target block) keeps its place. Stacking I has one candidate: there it is
+    ``state_mlp``.
+
+    The layout it relies on is ``state_mlp_rel``'s (gripper, tool (3), ``K`` objects' positions, their
+    offsets from the tool); ``candidate_half`` is the task's block half size, which the grasp room
+    depends on (``MVBinEnv.block_half``)."""
+
+    HELD_KEY = 1e4
+    """Sort key of the held block, above any grasp room (metres; ``inf`` rooms count as 1e3)."""
+
+    def __init__(
+        self,
+        num_views: int,
+        resolution: int,
+        embed_dim: int = EMBED_DIM,
+        channels: int = CHANNELS,
+        state_dim: int | None = None,
+        candidate_half: float | None = None,
+    ):
+        if state_dim is None or state_dim < 10 or (state_dim - 4) % 6:
+            raise ValueError(
+                f"state_mlp_sorted needs a state of 1 + 3 + 6K numbers (gripper, tool, K objects, their "
+                f"offsets from the tool), got state_dim={state_dim!r}"
+            )
+        if candidate_half is None or not 0 < candidate_half < 1:
+            raise ValueError(
+                f"state_mlp_sorted needs the task's block half size in metres (candidate_half), got "
+                f"{candidate_half!r}: a task without blocks to choose from has nothing to sort"
+            )
+        super().__init__(num_views, resolution, embed_dim, channels, state_dim)
+        self.num_objects = (state_dim - 4) // 6
+        self.candidate_half = float(candidate_half)
+
+    def order(self, state: Tensor) -> Tensor:
+        """(B, K - 1) long: the candidates' indices in their canonical order, for each state."""
+        k = self.num_objects
+        cand = state[:, 4 : 4 + 3 * (k - 1)].reshape(-1, k - 1, 3)
+        key = grasp_room(cand, self.candidate_half).clamp(max=1e3)
+        from_tool = state[:, 4 + 3 * k : 4 + 3 * k + 3 * (k - 1)].reshape(-1, k - 1, 3)
+        nearest = from_tool.norm(dim=-1).argmin(dim=1)
+        held = state[:, 0] > 0.5
+        rows = torch.arange(len(state), device=state.device)
+        key[rows[held], nearest[held]] = self.HELD_KEY
+        return torch.sort(key, dim=1, descending=True, stable=True).indices
+
+    def sort(self, state: Tensor) -> Tensor:
+        """``state`` with the candidates' positions and offsets in :meth:`order` (the same layout)."""
+        k = self.num_objects
+        if k < 3:
+            return state
+        idx = self.order(state)[..., None].expand(-1, -1, 3)
+        out = state.clone()
+        for start in (4, 4 + 3 * k):  # the positions, then the offsets from the tool
+            block = state[:, start : start + 3 * (k - 1)].reshape(-1, k - 1, 3)
+            out[:, start : start + 3 * (k - 1)] = block.gather(1, idx).flatten(1)
+        return out
+
+    def features(self, state: Tensor) -> Tensor:
+        return super().features(self.sort(state))
+
+
 class StateHead(nn.Module):
     """A linear read-out of the state from an encoder's embedding (mean over its heads' embeddings)."""
 
@@ -672,6 +744,7 @@ ENCODERS: dict[str, type[Encoder]] = {
     "state_mlp_fine": StateMLPFineEncoder,
     "state_mlp_rel": StateMLPRelEncoder,
     "state_mlp_moved": StateMLPMovedEncoder,
+    "state_mlp_sorted": StateMLPSortedEncoder,
 }
 SINGLE_VIEW_ENCODERS = frozenset(k for k, v in ENCODERS.items() if v.max_views == 1)
 PRIVILEGED_ENCODERS = frozenset(k for k, v in ENCODERS.items() if getattr(v, "privileged", False))
@@ -694,14 +767,20 @@ def make_encoder(
     state_dim: int | None = None,
     tower: str = "strided",
     dropout_all_views: float | None = None,
+    candidate_half: float | None = None,
 ) -> Encoder:
     """Build the encoder registered as ``name`` for ``num_views`` views of ``resolution`` pixels
     (``state_dim``: size of the state observation, for ``state_mlp`` only; ``tower``: a name of
     :data:`mv_maniskill.agents.networks.TOWERS`; ``dropout_all_views``: for ``mv_dropout`` only, the
-    share of training samples that keep every view, ``None`` for the paper's uniform draw)."""
+    share of training samples that keep every view, ``None`` for the paper's uniform draw;
+    ``candidate_half``: the task's block half size, for ``state_mlp_sorted`` only)."""
     cls = encoder_class(name)
     if dropout_all_views is not None and not issubclass(cls, SensorDropoutEncoder):
         raise ValueError(f"dropout_all_views is a setting of mv_dropout, not of {name}")
+    if issubclass(cls, StateMLPSortedEncoder):
+        return cls(
+            num_views, resolution, embed_dim, channels, state_dim=state_dim, candidate_half=candidate_half
+        )
     if name in PRIVILEGED_ENCODERS:
         return cls(num_views, resolution, embed_dim, channels, state_dim=state_dim)
     if dropout_all_views is not None:

@@ -34,7 +34,7 @@ class ModelConfig:
 
     encoder: str = "mv_dropout"
     """Encoder name: sv_shoulder, sv_rgbd, mv_towers, mv_siamese, mv_dropout or mv_qagg; state_mlp (and
-    its variants state_mlp_fine, state_mlp_rel, state_mlp_moved) reads privileged object positions
+    its variants state_mlp_fine, state_mlp_rel, state_mlp_moved, state_mlp_sorted) reads privileged object positions
     instead of images (a diagnosis of the RL recipe, never a paper result)."""
     embed_dim: int = EMBED_DIM
     """Width of the tower embeddings and of the Q-network's dense layers (the head's unless head_hidden)."""
@@ -120,11 +120,16 @@ class ModelConfig:
 
 
 def build_qnetwork(
-    model: ModelConfig, num_views: int, resolution: int, state_dim: int | None = None
+    model: ModelConfig,
+    num_views: int,
+    resolution: int,
+    state_dim: int | None = None,
+    candidate_half: float | None = None,
 ) -> QNetwork:
     """The Q-network ``model`` describes, for ``num_views`` views of ``resolution`` pixels.
     ``state_dim``: the size of ``state_mlp``'s state observation, or with ``state_readout`` the size
-    of the state its image encoder is read through. ``UsageError`` for a bad ``model``."""
+    of the state its image encoder is read through; ``candidate_half``: the task's block half size
+    (``state_mlp_sorted``). ``UsageError`` for a bad ``model``."""
     model.validate()
     m = model
     if m.state_readout:
@@ -150,6 +155,7 @@ def build_qnetwork(
             state_dim=state_dim,
             tower=m.tower,
             dropout_all_views=m.dropout_all_views,
+            candidate_half=candidate_half,
         )
     return QNetwork(
         enc,

@@ -5,7 +5,15 @@ order is the registration order of :data:`TASKS` (the paper's: Stacking I, Stack
 """
 
 from .base import MVBinEnv
-from .registry import ALL_TASKS, DEFAULT_RESOLUTION, TASKS, check_task, is_simulated, register_task
+from .registry import (
+    ALL_TASKS,
+    DEFAULT_RESOLUTION,
+    TASKS,
+    block_half,
+    check_task,
+    is_simulated,
+    register_task,
+)
 
 # isort: off
 from .stack_large import MVStackLargeEnv
@@ -24,6 +32,7 @@ __all__ = [
     "MVStackLargeEnv",
     "MVStackSmallEnv",
     "TASKS",
+    "block_half",
     "check_task",
     "register_task",
 ]

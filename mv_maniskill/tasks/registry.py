@@ -22,6 +22,8 @@ ALL_TASKS: list[str] = []
 """Ids of every registered task: :data:`TASKS` and the plain Gymnasium ones."""
 DEFAULT_RESOLUTION: dict[str, int] = {}
 """Camera resolution of each task when none is asked for (64 unless registered otherwise)."""
+TASK_CLASSES: dict[str, type] = {}
+"""Each registered id's env class."""
 
 
 def register_task(env_id: str, *, simulated: bool = True, resolution: int = 64, **kwargs: Any):
@@ -42,6 +44,7 @@ def register_task(env_id: str, *, simulated: bool = True, resolution: int = 64, 
             if on and env_id not in lst:
                 lst.append(env_id)
         DEFAULT_RESOLUTION[env_id] = resolution
+        TASK_CLASSES[env_id] = cls
         return cls
 
     return decorate
@@ -50,6 +53,12 @@ def register_task(env_id: str, *, simulated: bool = True, resolution: int = 64, 
 def is_simulated(task: str) -> bool:
     """Whether ``task`` is a simulated (ManiSkill) task, with a robot, a state observation and scripted solutions."""
     return task in TASKS
+
+
+def block_half(task: str) -> float | None:
+    """Half the edge (m) of the blocks ``task`` picks from (its class's ``block_half``), or ``None``
+    for a task without blocks or an unknown id."""
+    return getattr(TASK_CLASSES.get(task), "block_half", None)
 
 
 def check_task(task: str, simulated: bool = True) -> str:
