@@ -514,3 +514,17 @@ def test_sorted_encoder_needs_the_tasks_block_size_and_a_layout_with_objects():
         ModelConfig(encoder="state_mlp_sorted", embed_dim=8), 1, 64, state_dim=28, candidate_half=0.025
     )
     assert q.encoder.mlp[0].in_features == 28
+    # the relative features of the sorted state: the held block's offset from the fixture comes first
+    from mv_maniskill.agents.encoders import StateMLPRelEncoder
+
+    rel = build_qnetwork(
+        ModelConfig(encoder="state_mlp_rel_sorted", embed_dim=8), 1, 64, state_dim=28, candidate_half=0.025
+    ).encoder
+    x = torch.zeros(1, 28)
+    x[0, 0] = 1.0  # closed, the tool at the origin
+    x[0, 4:16] = torch.tensor([0.2, 0.0, 0.0, 0.1, 0.1, 0.0, 0.0, 0.01, 0.0, 0.3, 0.3, 0.0])
+    x[0, 16:28] = x[0, 4:16]  # offsets from the tool at the origin
+    assert rel.order(x).tolist() == [[2, 0, 1]]  # block 2 is 1 cm from the tool: held
+    want = StateMLPRelEncoder.features(rel, rel.sort(x))
+    assert torch.equal(rel.features(x), want)
+    assert not torch.equal(want, StateMLPRelEncoder.features(rel, x))

@@ -445,18 +445,17 @@ class StateMLPMovedEncoder(StateMLPRelEncoder):
         return torch.cat([from_tool, between, -between], 1)
 
 
-class StateMLPSortedEncoder(StateMLPEncoder):
-    """``state_mlp_sorted``: ``state_mlp`` with the interchangeable blocks in one canonical order. For
-    diagnosis only, as ``state_mlp``. Insertion's three blocks and Stacking II's six come in the
-    actors' order, and the demonstrations pick one by a rule on all of their positions (the freest,
-    :func:`mv_maniskill.scene.freest_block`, the first of equals): a network reading a fixed order
-    must learn that selection and bind each block's x, y and z together before the value of reaching
-    can be sharp, and a greedy agent that mixes two blocks' coordinates heads for neither. Here the
-    candidates are re-ordered in every state before the MLP reads them: the held one first (gripper
-    closed: the one nearest the tool), then by grasp room, most first, equals in the actors' order,
-    so at the start of an episode the first block is the one the scripted policies pick. The last
-    object (the fixture, the target block) keeps its place. Stacking I has one candidate: there it is
-    ``state_mlp``.
+class CandidateOrder:
+    """Mixin of the ``*_sorted`` state encoders: the interchangeable blocks in one canonical order.
+    Insertion's three blocks and Stacking II's six come in the actors' order, and the demonstrations
+    pick one by a rule on all of their positions (the freest, :func:`mv_maniskill.scene.freest_block`,
+    the first of equals): a network reading a fixed order must learn that selection and bind each
+    block's x, y and z together before the value of reaching can be sharp, and a greedy agent that
+    mixes two blocks' coordinates heads for neither. Here the candidates are re-ordered in every state
+    before the encoder's features read them: the held one first (gripper closed: the one nearest the
+    tool), then by grasp room, most first, equals in the actors' order, so at the start of an episode
+    the first block is the one the scripted policies pick. The last object (the fixture, the target
+    block) keeps its place. With one candidate (Stacking I) the state is unchanged.
 
     The layout it relies on is ``state_mlp_rel``'s (gripper, tool (3), ``K`` objects' positions, their
     offsets from the tool); ``candidate_half`` is the task's block half size, which the grasp room
@@ -474,14 +473,15 @@ class StateMLPSortedEncoder(StateMLPEncoder):
         state_dim: int | None = None,
         candidate_half: float | None = None,
     ):
+        name = getattr(self, "name", type(self).__name__)
         if state_dim is None or state_dim < 10 or (state_dim - 4) % 6:
             raise ValueError(
-                f"state_mlp_sorted needs a state of 1 + 3 + 6K numbers (gripper, tool, K objects, their "
-                f"offsets from the tool), got state_dim={state_dim!r}"
+                f"{name} needs a state of 1 + 3 + 6K numbers (gripper, tool, K objects, their offsets "
+                f"from the tool), got state_dim={state_dim!r}"
             )
         if candidate_half is None or not 0 < candidate_half < 1:
             raise ValueError(
-                f"state_mlp_sorted needs the task's block half size in metres (candidate_half), got "
+                f"{name} needs the task's block half size in metres (candidate_half), got "
                 f"{candidate_half!r}: a task without blocks to choose from has nothing to sort"
             )
         super().__init__(num_views, resolution, embed_dim, channels, state_dim)
@@ -514,6 +514,21 @@ class StateMLPSortedEncoder(StateMLPEncoder):
 
     def features(self, state: Tensor) -> Tensor:
         return super().features(self.sort(state))
+
+
+class StateMLPSortedEncoder(CandidateOrder, StateMLPEncoder):
+    """``state_mlp_sorted``: ``state_mlp`` on the state with its blocks in :class:`CandidateOrder`'s
+    canonical order. For diagnosis only, as ``state_mlp``."""
+
+    name = "state_mlp_sorted"
+
+
+class StateMLPRelSortedEncoder(CandidateOrder, StateMLPRelEncoder):
+    """``state_mlp_rel_sorted``: ``state_mlp_rel`` (the offsets between things, at decimetre and
+    millimetre scales) on the state with its blocks in :class:`CandidateOrder`'s canonical order, so
+    the held block's offset from the fixture is always the same features. For diagnosis only."""
+
+    name = "state_mlp_rel_sorted"
 
 
 class StateHead(nn.Module):
@@ -745,6 +760,7 @@ ENCODERS: dict[str, type[Encoder]] = {
     "state_mlp_rel": StateMLPRelEncoder,
     "state_mlp_moved": StateMLPMovedEncoder,
     "state_mlp_sorted": StateMLPSortedEncoder,
+    "state_mlp_rel_sorted": StateMLPRelSortedEncoder,
 }
 SINGLE_VIEW_ENCODERS = frozenset(k for k, v in ENCODERS.items() if v.max_views == 1)
 PRIVILEGED_ENCODERS = frozenset(k for k, v in ENCODERS.items() if getattr(v, "privileged", False))
@@ -773,11 +789,11 @@ def make_encoder(
     (``state_dim``: size of the state observation, for ``state_mlp`` only; ``tower``: a name of
     :data:`mv_maniskill.agents.networks.TOWERS`; ``dropout_all_views``: for ``mv_dropout`` only, the
     share of training samples that keep every view, ``None`` for the paper's uniform draw;
-    ``candidate_half``: the task's block half size, for ``state_mlp_sorted`` only)."""
+    ``candidate_half``: the task's block half size, for the ``*_sorted`` state encoders only)."""
     cls = encoder_class(name)
     if dropout_all_views is not None and not issubclass(cls, SensorDropoutEncoder):
         raise ValueError(f"dropout_all_views is a setting of mv_dropout, not of {name}")
-    if issubclass(cls, StateMLPSortedEncoder):
+    if issubclass(cls, CandidateOrder):
         return cls(
             num_views, resolution, embed_dim, channels, state_dim=state_dim, candidate_half=candidate_half
         )
