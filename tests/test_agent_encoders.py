@@ -528,3 +528,15 @@ def test_sorted_encoder_needs_the_tasks_block_size_and_a_layout_with_objects():
     want = StateMLPRelEncoder.features(rel, rel.sort(x))
     assert torch.equal(rel.features(x), want)
     assert not torch.equal(want, StateMLPRelEncoder.features(rel, x))
+    # and the offsets after each move, for the head that reads them
+    from mv_maniskill.agents.encoders import StateMLPMovedEncoder
+
+    mv = build_qnetwork(
+        ModelConfig(encoder="state_mlp_moved_sorted", embed_dim=8, head_merge="concat"),
+        1,
+        64,
+        state_dim=28,
+        candidate_half=0.025,
+    ).encoder
+    assert torch.equal(mv.moved(x), StateMLPMovedEncoder.moved(mv, mv.sort(x)))
+    assert not torch.equal(mv.moved(x), StateMLPMovedEncoder.moved(mv, x))

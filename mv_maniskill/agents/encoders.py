@@ -531,6 +531,18 @@ class StateMLPRelSortedEncoder(CandidateOrder, StateMLPRelEncoder):
     name = "state_mlp_rel_sorted"
 
 
+class StateMLPMovedSortedEncoder(CandidateOrder, StateMLPMovedEncoder):
+    """``state_mlp_moved_sorted``: ``state_mlp_moved`` (the head also reads every offset as each
+    scored move leaves it) on the state with its blocks in :class:`CandidateOrder`'s canonical order,
+    so "the held block over the slot after this move" is always the same head inputs. For diagnosis
+    only."""
+
+    name = "state_mlp_moved_sorted"
+
+    def moved(self, state: Tensor) -> Tensor:
+        return super().moved(self.sort(state))
+
+
 class StateHead(nn.Module):
     """A linear read-out of the state from an encoder's embedding (mean over its heads' embeddings)."""
 
@@ -761,6 +773,7 @@ ENCODERS: dict[str, type[Encoder]] = {
     "state_mlp_moved": StateMLPMovedEncoder,
     "state_mlp_sorted": StateMLPSortedEncoder,
     "state_mlp_rel_sorted": StateMLPRelSortedEncoder,
+    "state_mlp_moved_sorted": StateMLPMovedSortedEncoder,
 }
 SINGLE_VIEW_ENCODERS = frozenset(k for k, v in ENCODERS.items() if v.max_views == 1)
 PRIVILEGED_ENCODERS = frozenset(k for k, v in ENCODERS.items() if getattr(v, "privileged", False))
