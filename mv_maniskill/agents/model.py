@@ -34,8 +34,9 @@ class ModelConfig:
 
     encoder: str = "mv_dropout"
     """Encoder name: sv_shoulder, sv_rgbd, mv_towers, mv_siamese, mv_dropout or mv_qagg; state_mlp (and
-    its variants state_mlp_fine, state_mlp_rel, state_mlp_moved, state_mlp_sorted) reads privileged object positions
-    instead of images (a diagnosis of the RL recipe, never a paper result)."""
+    its variants state_mlp_fine, state_mlp_rel, state_mlp_moved and the *_sorted ones) reads
+    privileged object positions instead of images (a diagnosis of the RL recipe, never a paper
+    result)."""
     embed_dim: int = EMBED_DIM
     """Width of the tower embeddings and of the Q-network's dense layers (the head's unless head_hidden)."""
     head_hidden: int | None = None
@@ -129,7 +130,7 @@ def build_qnetwork(
     """The Q-network ``model`` describes, for ``num_views`` views of ``resolution`` pixels.
     ``state_dim``: the size of ``state_mlp``'s state observation, or with ``state_readout`` the size
     of the state its image encoder is read through; ``candidate_half``: the task's block half size
-    (``state_mlp_sorted``). ``UsageError`` for a bad ``model``."""
+    (the ``*_sorted`` state encoders). ``UsageError`` for a bad ``model``."""
     model.validate()
     m = model
     if m.state_readout:
