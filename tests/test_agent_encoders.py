@@ -469,9 +469,7 @@ def test_sorted_state_puts_the_block_the_demonstrator_picks_first_and_keeps_it_f
         policy = make_policy(task, "demo", seed=seed)
         obs, _ = env.reset(seed=seed)
         policy.reset(seed=seed)
-        for step in range(
-            env.unwrapped.max_episode_steps if hasattr(env.unwrapped, "max_episode_steps") else 60
-        ):
+        for step in range(80):  # both tasks end by their 60-step limit
             a = policy.act(env)
             state = torch.as_tensor(obs, dtype=torch.float32).reshape(1, -1)
             s = enc.sort(state)
@@ -504,7 +502,7 @@ def test_sorted_state_puts_the_block_the_demonstrator_picks_first_and_keeps_it_f
 
 
 def test_sorted_encoder_needs_the_tasks_block_size_and_a_layout_with_objects():
-    from mv_maniskill.agents.encoders import StateMLPSortedEncoder
+    from mv_maniskill.agents.encoders import StateMLPMovedEncoder, StateMLPRelEncoder, StateMLPSortedEncoder
 
     with pytest.raises(ValueError, match="block half size"):
         build_qnetwork(ModelConfig(encoder="state_mlp_sorted", embed_dim=8), 1, 64, state_dim=28)
@@ -515,8 +513,6 @@ def test_sorted_encoder_needs_the_tasks_block_size_and_a_layout_with_objects():
     )
     assert q.encoder.mlp[0].in_features == 28
     # the relative features of the sorted state: the held block's offset from the fixture comes first
-    from mv_maniskill.agents.encoders import StateMLPRelEncoder
-
     rel = build_qnetwork(
         ModelConfig(encoder="state_mlp_rel_sorted", embed_dim=8), 1, 64, state_dim=28, candidate_half=0.025
     ).encoder
@@ -529,8 +525,6 @@ def test_sorted_encoder_needs_the_tasks_block_size_and_a_layout_with_objects():
     assert torch.equal(rel.features(x), want)
     assert not torch.equal(want, StateMLPRelEncoder.features(rel, x))
     # and the offsets after each move, for the head that reads them
-    from mv_maniskill.agents.encoders import StateMLPMovedEncoder
-
     mv = build_qnetwork(
         ModelConfig(encoder="state_mlp_moved_sorted", embed_dim=8, head_merge="concat"),
         1,
