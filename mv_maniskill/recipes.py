@@ -142,15 +142,46 @@ STATE_SETTINGS: dict[str, Any] = dict(
     learner=LearnerConfig(n_step=3, lr=1e-4, cql_weight=1.0),
     act_cem_samples=64,  # what the runs' reported evaluations acted with (mv-eval --cem-samples 64)
 )
-"""The state diagnosis (``state_mlp``, privileged object positions): 1,000 state demonstrations and
-the offline phase alone; the run's own evaluation is two episodes (its score is mv-eval's)."""
+"""The state diagnosis (privileged object positions): 1,000 state demonstrations and the offline
+phase alone; the run's own evaluation is two episodes (its score is mv-eval's)."""
+
+STATE_TASK_SETTINGS: dict[str, dict[str, Any]] = {
+    "MVStackLarge-v1": {},
+    # the blocks to choose from in one order, and the offsets between things (docs/results.md,
+    # "The blocks in one order": 44.5 % against state_mlp's 15.0 % on Stacking II)
+    "MVStackSmall-v1": dict(encoder="state_mlp_rel_sorted"),
+    # the same encoder with a cheaper learner, the settings it was measured with on Insertion
+    # (11 and 15 % of 100 at two training seeds, against 1 and 8 % for state_mlp with them and 3 % for
+    # state_mlp with the learner above)
+    "MVInsertion-v1": dict(
+        encoder="state_mlp_rel_sorted",
+        num_envs=1,
+        head_hidden=128,
+        cem=CEMConfig(num_samples=16, iterations=2),
+    ),
+}
+"""Each task's state settings beside :data:`STATE_SETTINGS`."""
 
 STATE_COMMAND = (
     "mv-collect --task {task} --out DIR --episodes 1000 --state; "
-    "mv-train --task {task} --encoder state_mlp --demo-dir DIR --offline-updates 5000 --total-env-steps 2 "
-    "--num-envs 2 --eval-interval 100000 --eval-episodes 2 --learner.n-step 3 --embed-dim 256 "
-    "--learner.lr 1e-4 --head-merge concat --learner.cql-weight 1.0"
+    "mv-train --task {task} --encoder {encoder} --demo-dir DIR --offline-updates 5000 --total-env-steps 2 "
+    "--num-envs {num_envs} --eval-interval 100000 --eval-episodes 2 --learner.n-step 3 --embed-dim 256 "
+    "--learner.lr 1e-4 --head-merge concat --learner.cql-weight 1.0{extra}"
 )
+STATE_COMMAND_EXTRA = {"MVInsertion-v1": " --head-hidden 128 --cem.num-samples 16 --cem.iterations 2"}
+"""The flags of :data:`STATE_TASK_SETTINGS` that :data:`STATE_COMMAND` does not name."""
+
+
+def state_command(task: str) -> str:
+    """The command line whose settings the state recipe of ``task`` is."""
+    settings = {**STATE_SETTINGS, **STATE_TASK_SETTINGS[task]}
+    return STATE_COMMAND.format(
+        task=task,
+        encoder=settings["encoder"],
+        num_envs=settings["num_envs"],
+        extra=STATE_COMMAND_EXTRA.get(task, ""),
+    )
+
 
 IMAGE_SETTINGS: dict[str, Any] = dict(
     encoder="mv_dropout",
@@ -219,8 +250,8 @@ TASK_NAMES = {
 
 STATE_SOURCES = {
     "MVStackLarge-v1": "results/stack_large__state_mlp__offline_cql1",
-    "MVStackSmall-v1": "results/stack_small__state_mlp__offline_cql1",
-    "MVInsertion-v1": "results/insertion__state_mlp__offline_cql1",
+    "MVStackSmall-v1": "results/stack_small__state_mlp_rel_sorted__offline",
+    "MVInsertion-v1": "results/insertion__state_mlp_rel_sorted__offline",
 }
 IMAGE_SOURCES = {
     "MVStackLarge-v1": "results/stack_large__mv_dropout__recipe300_q0",
@@ -232,14 +263,15 @@ IMAGE_SOURCES = {
 def _task_recipes() -> list[Recipe]:
     out = []
     for task, (prefix, paper) in TASK_NAMES.items():
+        state = {"task": task, **STATE_SETTINGS, **STATE_TASK_SETTINGS[task]}
         out.append(
             Recipe(
                 f"{prefix}-state",
-                f"{paper} ({task}) from privileged object positions (state_mlp, a diagnosis of the RL "
-                "recipe): the offline phase on 1,000 state demonstrations",
-                {"task": task, **STATE_SETTINGS},
+                f"{paper} ({task}) from privileged object positions ({state['encoder']}, a diagnosis "
+                "of the RL recipe): the offline phase on 1,000 state demonstrations",
+                state,
                 (STATE_DEMOS,),
-                STATE_COMMAND.format(task=task),
+                state_command(task),
                 STATE_SOURCES[task],
             )
         )

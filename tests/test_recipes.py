@@ -195,8 +195,8 @@ def test_a_state_recipe_is_the_command_of_its_results_run(name):
         recipe.source
         == {
             "stack-large-state": "results/stack_large__state_mlp__offline_cql1",
-            "stack-small-state": "results/stack_small__state_mlp__offline_cql1",
-            "insertion-state": "results/insertion__state_mlp__offline_cql1",
+            "stack-small-state": "results/stack_small__state_mlp_rel_sorted__offline",
+            "insertion-state": "results/insertion__state_mlp_rel_sorted__offline",
         }[name]
     )
     ran = tyro.cli(TrainConfig, args=command_flags(recipe.source))
@@ -204,6 +204,23 @@ def test_a_state_recipe_is_the_command_of_its_results_run(name):
     assert differences(cfg, ran) == {}
     assert ran.demo_dir is not None and ran.run_name is not None and cfg.recipe == name
     assert recipe.replaces.split("; ")[-1] == command_flags_line(ran, recipe)
+
+
+def test_the_state_recipes_of_the_tasks_with_blocks_to_choose_from_sort_them():
+    """Stacking II and Insertion read the blocks in one order (their sources' encoder); Stacking I,
+    one block to pick, keeps state_mlp; the state settings beside the encoder are shared."""
+    demos = Path("demos")
+    encoders = {n: recipes.build(n, demo_dir=demos).encoder for n in STATE_RECIPES}
+    assert encoders == {
+        "stack-large-state": "state_mlp",
+        "stack-small-state": "state_mlp_rel_sorted",
+        "insertion-state": "state_mlp_rel_sorted",
+    }
+    large, small = (recipes.build(n, demo_dir=demos) for n in ("stack-large-state", "stack-small-state"))
+    assert differences(large, small, ignore=("recipe", "task", "encoder", "resolution")) == {}
+    insertion = recipes.build("insertion-state", demo_dir=demos)
+    assert (insertion.head_hidden, insertion.cem.num_samples, insertion.cem.iterations) == (128, 16, 2)
+    assert "--encoder state_mlp_rel_sorted" in recipes.get("insertion-state").replaces
 
 
 def command_flags_line(ran: TrainConfig, recipe: recipes.Recipe) -> str:
@@ -227,6 +244,8 @@ def test_a_recipe_is_the_config_json_of_its_results_run(name):
     for k, v in saved.items():
         ran.update({f"{k}.{n}": w for n, w in v.items()} if isinstance(v, dict) else {k: v})
     skip = (*USER_PATHS, "progress")
+    if ran.get("recipe") is None:  # a run given its settings as flags, before they were this recipe's
+        skip += ("recipe",)
     diff = {k: (cfg.get(k), v) for k, v in ran.items() if k not in skip and cfg.get(k) != v}
     if "act_cem_samples" in diff:  # a run made before acting had its own default: its score is
         # mv-eval's, acting with the recipe's samples
