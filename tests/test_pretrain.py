@@ -395,3 +395,23 @@ def test_a_killed_pretraining_resumes_at_its_checkpoint_as_if_never_stopped(
     assert steps == [4, 8, 12]
     # another pretraining cannot take over the saved one
     assert train_main([*killed, "--pretrain-updates", "16", "--resume", str(tmp_path / "killed")]) == 2
+
+    # with a wall-clock cadence it also saves between reports: killed in its 10th step it resumes at
+    # step 9, not 8, with the same end and each report once (0 s apart: a save after every step)
+    monkeypatch.setattr(StatePretrainer, "step", killed_at_ten)
+    timed = [*args, "--run-name", "timed", "--pretrain-checkpoint-seconds", "1e-9"]
+    assert train_main(timed) == 130
+    assert read_checkpoint(tmp_path / "timed" / "checkpoint.pt")["pretrain"]["steps"] == 9
+    monkeypatch.setattr(StatePretrainer, "step", step)
+    assert (
+        train_main([*timed, "--pretrain-checkpoint-seconds", "600", "--resume", str(tmp_path / "timed")]) == 0
+    )
+    resumed = read_checkpoint(tmp_path / "timed" / "checkpoint.pt")
+    for net in ("q", "target1", "target2"):
+        mine, ref = resumed["learner"][net], whole["learner"][net]
+        assert all(torch.equal(mine[k], ref[k]) for k in ref), net
+    rows = (tmp_path / "timed" / "metrics.csv").read_text().splitlines()
+    assert [float(r.split(",")[3]) for r in rows if ",pretrain/steps," in r] == [4, 8, 12]
+    capsys.readouterr()
+    assert train_main([*args, "--run-name", "bad", "--pretrain-checkpoint-seconds", "nan"]) == 2
+    assert "pretrain_checkpoint_seconds must be finite and at least 0" in capsys.readouterr().err

@@ -82,7 +82,8 @@ def load_pretrained(t: Trainer) -> None:
 
 def pretrain(t: Trainer) -> None:
     """State-supervised pretraining of the encoder on the demonstrations (see ``TrainConfig``),
-    checkpointed every ``pretrain_report_interval`` steps and resumed from ``t.pretrain_state``."""
+    checkpointed every ``pretrain_report_interval`` steps and every ``pretrain_checkpoint_seconds``
+    between them, and resumed from ``t.pretrain_state``."""
     cfg, pre = t.cfg, t.cfg.pretraining
     resume = t.pretrain_state
     # a resumed pretraining counts the seconds it had taken before its checkpoint
@@ -109,9 +110,12 @@ def pretrain(t: Trainer) -> None:
             metrics["time/pretrain_s"] = seconds
         t.log.log(t.env_steps, t.learner.updates, metrics)
 
-    def checkpoint(result: PretrainResult, state: dict[str, Any]) -> None:
+    def save(state: dict[str, Any]) -> None:
         t.pretrain_state = {**state, "seconds": time.time() - t0}
         t.checkpoint()
+
+    def checkpoint(result: PretrainResult, state: dict[str, Any]) -> None:
+        save(state)
         report(result)
 
     if resume is not None:
@@ -133,6 +137,8 @@ def pretrain(t: Trainer) -> None:
             report_every=pre.pretrain_report_interval,
             on_report=checkpoint,
             resume=resume,
+            checkpoint_seconds=pre.pretrain_checkpoint_seconds,
+            on_checkpoint=save,
         )
     except ValueError as e:  # demonstrations, or a saved pretraining, that do not fit this run
         raise UsageError(f"pretraining: {e}") from None

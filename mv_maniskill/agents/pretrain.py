@@ -18,6 +18,7 @@ training only, and runs that use them say so in their config (``pretrain_state_d
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,6 +49,10 @@ class PretrainConfig:
     pretrain_report_interval: int = 2000
     """Pretraining steps between its held-out errors in metrics.csv and a checkpoint, from which a
     killed pretraining resumes (``--resume``) at that step, as an uninterrupted one would go on."""
+    pretrain_checkpoint_seconds: float = 600.0
+    """Wall-clock seconds after which a pretraining also checkpoints between two reports (0: at the
+    reports only), so that a killed one loses at most this much: 2,000 steps took over half an hour
+    on two cores shared with three other jobs. Such a checkpoint resumes as one at a report does."""
     pretrained_from: Path | None = None
     """Run folder of an earlier run with pretrain_updates whose encoder (and state read-out) this run
     starts from instead of pretraining again (one pretraining, several Q-learning runs): its encoder,
@@ -75,6 +80,11 @@ class PretrainConfig:
         task, the demonstrations or the Q-network are ``TrainConfig.validate``'s)."""
         if self.pretrain_updates < 0:
             raise UsageError(f"pretrain_updates must be at least 0, got {self.pretrain_updates}")
+        if not 0 <= self.pretrain_checkpoint_seconds < float("inf"):  # written so that NaN fails
+            raise UsageError(
+                "pretrain_checkpoint_seconds must be finite and at least 0 (0: at the reports only), "
+                f"got {self.pretrain_checkpoint_seconds}"
+            )
         if self.pretrain_report_interval < 1:
             raise UsageError(
                 f"pretrain_report_interval must be at least 1 step, got {self.pretrain_report_interval}"
@@ -490,18 +500,23 @@ def pretrain_encoder(
     report_every: int = 0,
     on_report: Callable[[PretrainResult, dict], None] | None = None,
     resume: dict | None = None,
+    checkpoint_seconds: float = 0.0,
+    on_checkpoint: Callable[[dict], None] | None = None,
     **kwargs,
 ) -> PretrainResult:
     """``steps`` steps of :class:`StatePretrainer` (its keyword arguments pass through), the
     learning rate annealed over them; every ``report_every`` steps (0: never) ``on_report`` gets
     the errors so far and the pretrainer's :meth:`~StatePretrainer.state_dict` (a long pretraining
-    can be watched and checkpointed). ``resume``: such a state, to go on from its step."""
+    can be watched and checkpointed), and between reports, once ``checkpoint_seconds`` (0: never)
+    have passed since the last of either, ``on_checkpoint`` gets the state alone. ``resume``: such
+    a state, to go on from its step."""
     from tqdm import tqdm
 
     kwargs.setdefault("total_steps", steps)
     trainer = StatePretrainer(encoder, frames, states, **kwargs)
     if resume is not None:
         trainer.load_state_dict(resume)
+    saved = time.monotonic()
     for k in tqdm(
         range(trainer.steps + 1, steps + 1),
         desc="encoder pretraining",
@@ -510,6 +525,16 @@ def pretrain_encoder(
         disable=not progress,
     ):
         trainer.step()
-        if on_report is not None and report_every > 0 and k % report_every == 0 and k < steps:
+        if k == steps:
+            break
+        if on_report is not None and report_every > 0 and k % report_every == 0:
             on_report(trainer.result(), trainer.state_dict())
+            saved = time.monotonic()
+        elif (
+            on_checkpoint is not None
+            and checkpoint_seconds > 0
+            and time.monotonic() - saved >= checkpoint_seconds
+        ):
+            on_checkpoint(trainer.state_dict())
+            saved = time.monotonic()
     return trainer.result()

@@ -57,6 +57,7 @@ RESUMABLE_CHANGES = frozenset(
         "progress",
         "torch_threads",
         "offline_eval_interval",
+        "pretrain_checkpoint_seconds",  # when a pretraining saves, not what it computes
         "ray_address",
         "recipe",  # how the settings were spelled (a preset or flags), not a setting
     }
