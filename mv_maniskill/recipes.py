@@ -151,8 +151,8 @@ STATE_TASK_SETTINGS: dict[str, dict[str, Any]] = {
     # "The blocks in one order": 44.5 % against state_mlp's 15.0 % on Stacking II)
     "MVStackSmall-v1": dict(encoder="state_mlp_rel_sorted"),
     # the same encoder with a cheaper learner, the settings it was measured with on Insertion
-    # (11 and 15 % of 100 at two training seeds, against 1 and 8 % for state_mlp with them and 3 % for
-    # state_mlp with the learner above)
+    # (7-19 % of 100 at five training seeds, 12.2 % pooled, against 1 and 8 % for state_mlp with them
+    # and 3 % for state_mlp with the learner above)
     "MVInsertion-v1": dict(
         encoder="state_mlp_rel_sorted",
         num_envs=1,
