@@ -1,11 +1,13 @@
 """How precisely must an image encoder localise? A privileged-state agent acting on noisy positions.
 
-Evaluates a ``state_mlp`` run (trained on the true state) while Gaussian noise of std ``sigma`` (m)
-is added to every 3-D position of its state observation (tool and blocks; the offsets from the tool
-are recomputed from the noisy positions, so the state stays consistent), either drawn afresh every
-step (``--mode step``: frame-to-frame jitter) or once per episode (``--mode episode``: a fixed bias,
-as a camera-specific error would be). Prints the greedy success per ``sigma`` with its Wilson 95 %
-interval. The error an image encoder reaches (``scripts/lab/state_probe.py``) can be read against it.
+Evaluates a privileged-state run (any ``state_mlp*`` encoder, or an ensemble folder of them; trained
+on the true state) while Gaussian noise of std ``sigma`` (m) per coordinate is added to 3-D positions
+of its state observation (``--objects``: every position, or only the tool's, the blocks' or the
+target's, the last one of the state: Insertion's fixture, Stacking's target block; the offsets from
+the tool are recomputed from the noisy positions, so the state stays consistent), either drawn afresh
+every step (``--mode step``: frame-to-frame jitter) or once per episode (``--mode episode``: a fixed
+bias, as a camera-specific error would be). Prints the greedy success per ``sigma`` with its Wilson
+95 % interval. The error an image encoder reaches (``scripts/lab/state_probe.py``) can be read against it.
 
 ``--policy oracle`` asks the same of the task itself, where no state agent solves it: the scripted
 oracle (closed loop, 100 % on every task) acting on noisy estimates of one object at a time: the
@@ -14,6 +16,7 @@ corrects for), its target (``place``: the slot or the block to stack on) or both
 position off by Gaussian noise of std ``sigma`` per coordinate, per episode or per step.
 
     python scripts/lab/state_noise_probe.py --run results/stack_large__state_mlp__offline_cql1 --sigmas 0 0.01 0.02
+    python scripts/lab/state_noise_probe.py --run results/insertion__state_mlp_rel_sorted__offline_ensemble5 --objects target --sigmas 0 0.002 0.004
     python scripts/lab/state_noise_probe.py --policy oracle --task MVInsertion-v1 --objects held --sigmas 0 0.002 0.004
 """
 
@@ -29,8 +32,27 @@ import torch
 import mv_maniskill  # noqa: F401  (registers the tasks)
 from mv_maniskill.agents.collect import QPolicy, select_views
 from mv_maniskill.agents.pretrain import state_positions
-from mv_maniskill.agents.run import load_run
+from mv_maniskill.agents.run import load_agent
 from mv_maniskill.cli.evaluate import acting_cem, wilson_interval
+
+RUN_OBJECTS = ("all", "tool", "blocks", "target")
+"""What ``--policy run`` may make noisy: every position, the tool's (the first), the blocks' (those
+between) or the target's (the last)."""
+
+
+def noisy_rows(objects: str, n_pos: int) -> np.ndarray:
+    """A (P, 1) mask of the positions of a P-position state that ``objects`` (:data:`RUN_OBJECTS`) names."""
+    if n_pos < 3:
+        raise ValueError(f"a state of {n_pos} positions has no tool, blocks and target to tell apart")
+    rows = {
+        "all": slice(0, n_pos),
+        "tool": slice(0, 1),
+        "blocks": slice(1, n_pos - 1),
+        "target": slice(n_pos - 1, n_pos),
+    }
+    mask = np.zeros((n_pos, 1))
+    mask[rows[objects]] = 1.0
+    return mask
 
 
 def noisy(state: np.ndarray, noise: np.ndarray) -> np.ndarray:
@@ -112,16 +134,29 @@ def main() -> None:
     p.add_argument("--task", help="the task of --policy oracle")
     p.add_argument(
         "--objects",
-        choices=["held", "place", "both"],
-        default="both",
-        help="--policy oracle: which estimates are noisy",
+        choices=["held", "place", "both", *RUN_OBJECTS],
+        default=None,
+        help="which estimates are noisy; --policy oracle: held, place or both (default both); "
+        f"--policy run: {', '.join(RUN_OBJECTS)} (default all)",
     )
     p.add_argument("--sigmas", type=float, nargs="+", default=[0.0, 0.01, 0.02, 0.03])
     p.add_argument("--mode", choices=["step", "episode"], default="episode")
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=6_000_000, help="first reset seed (one per episode)")
     p.add_argument("--cem-samples", type=int, default=64)
+    p.add_argument(
+        "--cem-iterations", type=int, default=None, help="acting CEM iterations (default: the run's)"
+    )
+    p.add_argument(
+        "--cem-min-std", type=float, default=None, help="acting CEM std floor (default: the run's)"
+    )
     args = p.parse_args()
+    valid = ("held", "place", "both") if args.policy == "oracle" else RUN_OBJECTS
+    args.objects = args.objects or valid[-1 if args.policy == "oracle" else 0]
+    if args.objects not in valid:
+        raise SystemExit(
+            f"error: --policy {args.policy} takes --objects {', '.join(valid)}, not {args.objects}"
+        )
     torch.set_num_threads(1)
     if args.policy == "oracle":
         if args.task is None:
@@ -129,13 +164,19 @@ def main() -> None:
         return oracle_rows(args)
     if args.run is None:
         raise SystemExit("error: --policy run needs --run (a state_mlp run folder)")
-    tcfg, qnet, _, _ = load_run(__import__("pathlib").Path(args.run))
-    if tcfg.encoder != "state_mlp":
-        raise SystemExit(f"error: {args.run} is a {tcfg.encoder} run; this probe needs a state_mlp run")
-    cem = acting_cem(tcfg, args.cem_samples)
+    try:
+        tcfg, qnet, _, _, members = load_agent(args.run)
+    except (OSError, ValueError) as e:
+        raise SystemExit(f"error: {e}") from None
+    if not tcfg.encoder.startswith("state_mlp"):
+        raise SystemExit(f"error: {args.run} is a {tcfg.encoder} run; this probe needs a state_mlp* run")
+    cem = acting_cem(tcfg, args.cem_samples, args.cem_iterations, args.cem_min_std)
     env = gym.make(tcfg.task, obs_mode="state")
+    c = cem.config
     print(
-        f"{tcfg.task}, {args.run}, noise per {args.mode}, {args.episodes} episodes per sigma, CEM {args.cem_samples}"
+        f"{tcfg.task}, {args.run} ({len(members)} member{'s' * (len(members) > 1)}), noise on {args.objects} "
+        f"per {args.mode}, {args.episodes} episodes per sigma from seed {args.seed}, "
+        f"CEM {c.num_samples} x {c.iterations}, std floor {c.min_std:g}"
     )
     print(HEADER)
     for sigma in args.sigmas:
@@ -146,10 +187,11 @@ def main() -> None:
             obs, _ = env.reset(seed=args.seed + k)
             state = select_views(obs, [], False)["state"]
             n_pos = state_positions(state).shape[1]
+            rows = noisy_rows(args.objects, n_pos)
             bias = rng.normal(0, sigma, (n_pos, 3))
             steps, done = 0, False
             while not done:
-                noise = bias if args.mode == "episode" else rng.normal(0, sigma, (n_pos, 3))
+                noise = rows * (bias if args.mode == "episode" else rng.normal(0, sigma, (n_pos, 3)))
                 s = noisy(state, noise).astype(np.float32)
                 action, _ = policy.act({"state": s, "gripper": s[:, :1].copy()})
                 obs, _, term, trunc, info = env.step(torch.as_tensor(action))
