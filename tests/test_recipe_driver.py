@@ -5,6 +5,7 @@ every stage on the real simulator, resumes after a kill, and skips what it finis
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -164,10 +165,57 @@ def test_collect_and_evaluate_commands_are_the_bash_drivers():
     assert every.evaluate_stage == "evaluate_9_all"
 
 
+def test_state_runs_are_the_tasks_state_recipe_every_seed_alike_and_parse_to_it():
+    import dataclasses
+
+    from mv_maniskill import recipes
+    from mv_maniskill.cli.train import parse
+
+    c = config(["--state", "--task", "MVInsertion-v1", "--out", "runs/s"])
+    assert c.output == "runs/s" and config(["--state", "--task", "MVInsertion-v1"]).output == (
+        "runs/recipe_MVInsertion-v1_state_1000"
+    )
+    q0, q3 = recipe.qlearn_args(c, 0), recipe.qlearn_args(c, 3)
+    assert " ".join(q0) == (
+        "--recipe insertion-state --task MVInsertion-v1 --encoder state_mlp_rel_sorted --demo-dir runs/s/demos_state "
+        "--offline-updates 5000 --eval-episodes 2 --no-progress --seed 0 --output-dir runs/s --run-name q0"
+    )
+    assert q3 == [a.replace("q0", "q3") for a in q0[:-5]] + [
+        "3",
+        "--output-dir",
+        "runs/s",
+        "--run-name",
+        "q3",
+    ]
+    # each run is the recipe itself, acting to a millimetre, with its own seed
+    ran = parse(q3)
+    built = recipes.build("insertion-state", demo_dir=Path("runs/s/demos_state"), output_dir=Path("runs/s"))
+    assert ran == dataclasses.replace(built, seed=3, run_name="q3", progress=False)
+    assert (ran.act_cem_iterations, ran.act_cem_min_std) == (5, 0.005)
+    assert [" ".join(a) for a in recipe.collect_args(c)] == [
+        "--task MVInsertion-v1 --out runs/s/demos_state --episodes 1000 --state --no-progress"
+    ]
+    assert " ".join(recipe.evaluate_args(c)) == (
+        "--run runs/s/q0 --ensemble runs/s/q1 runs/s/q2 runs/s/q3 runs/s/q4 --episodes 200 --seed 4000000 "
+        "--out runs/s/eval_ensemble --no-progress"
+    )  # no camera subsets: mv-eval acts with each run's own CEM
+    assert c.evaluate_stage == "evaluate_4000000_state" and c.training_stages == ("collect", "seeds")
+    assert c.training_settings()["state"] is True and "state" not in config([]).training_settings()
+    assert recipe.collect_args(config(["--state", "--demos-from", "runs/d"])) == []
+    large = config(["--state", "--q-seeds", "1", "--demos", "50", "--out", "runs/s"])  # Stacking I's recipe
+    assert recipe.qlearn_args(large, 0)[:6] == ["--recipe", "stack-large-state", "--task", "MVStackLarge-v1",
+                                               "--encoder", "state_mlp"]  # fmt: skip
+    assert "--ensemble" not in recipe.evaluate_args(large) and "50" in recipe.collect_args(large)[0]
+
+
 @pytest.mark.parametrize(
     "argv,message",
     [
         (["--task", "MVNope-v1"], "unknown task 'MVNope-v1'; valid tasks are MVStackLarge-v1, "),
+        (["--state", "--encoder", "mv_dropout"], "--encoder must be a state encoder, one of state_mlp, "),
+        (["--state", "--subsets", "all"], "--subsets is for the image recipe; --state has no pretraining"),
+        (["--state", "--pretrained-from", "q0"], "--pretrained-from is for the image recipe; --state has"),
+        (["--state", "--demos-from", "{tmp}"], "--demos-from {tmp} lacks demos_state, stages.csv; give"),
         (["--encoder", "state_mlp"], "unknown image encoder 'state_mlp'; valid encoders are sv_shoulder, "),
         (["--demos", "0"], "--demos must be >= 1, got 0"),
         (["--q-seeds", "0"], "--q-seeds must be >= 1, got 0"),
@@ -332,3 +380,30 @@ def test_the_recipe_runs_every_stage_resumes_after_a_kill_and_skips_what_it_fini
     assert "4/4 evaluate_11000000_left: running" in log
     assert (out / "q1" / "checkpoint.pt").read_bytes() == ckpt  # finished already: nothing more to train
     assert list(stage_rows(out)) == [*rows, "evaluate_11000000_left"]
+
+
+@pytest.mark.heavy  # a collection, two mv-train runs and an ensemble evaluation on the simulator
+def test_the_state_recipe_runs_its_stages_and_evaluates_the_seeds_as_one_ensemble(tmp_path):
+    out = tmp_path / "job"
+    argv = ["--state", "--demos", "12", "--q-seeds", "2", "--offline-updates", "2", "--eval-episodes", "1"]
+    job = subprocess.run(
+        [sys.executable, "-m", "mv_maniskill.cli.recipe", *argv, "--out", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=1200,
+    )
+    assert job.returncode == 0, job.stdout + job.stderr
+    assert "[mv-recipe] 2/3 seeds: running (mv-train q0, mv-train q1)" in job.stdout
+    rows = stage_rows(out)
+    assert list(rows) == ["collect", "seeds", "training", "evaluate_4000000_state"]
+    assert int(rows["training"][0]) == int(rows["collect"][0]) + int(rows["seeds"][0])
+    assert len(list((out / "demos_state").glob("episode_*.npz"))) == 12
+    for k in range(2):
+        saved = json.loads((out / f"q{k}" / "config.json").read_text())
+        assert (saved["recipe"], saved["encoder"], saved["seed"]) == ("stack-large-state", "state_mlp", k)
+    assert json.loads((out / "eval_ensemble" / "ensemble.json").read_text())["members"] == ["../q0", "../q1"]
+    (row,) = read_csv(
+        out / "eval_ensemble" / "eval_subsets.csv", ("views", "episodes", "seed"), "eval_subsets.csv"
+    )
+    assert (row["views"], row["episodes"], row["seed"]) == ("state", "1", "4000000")

@@ -1,5 +1,5 @@
 """``mv-recipe``: the staged image recipe as one timed, resumable job, from demonstrations to an
-ensemble of Q-learning seeds evaluated on camera subsets.
+ensemble of Q-learning seeds evaluated on camera subsets (``--state``: the task's state recipe the same way).
 
 Example::
 
@@ -8,6 +8,7 @@ Example::
     mv-recipe --task MVInsertion-v1 --out runs/recipe_ins_300
     mv-recipe --offline-updates 2500 --pretrained-from runs/recipe_sl_300/q0 --out runs/recipe_sl_300_u2500
     mv-recipe --print-args 1                                             (run q1's mv-train arguments)
+    mv-recipe --state --task MVInsertion-v1 --out runs/recipe_ins_state   (privileged state, 5 seeds)
 
 The stages, each a row of ``OUT/stages.csv`` (``stage,seconds,status``, rewritten atomically):
 
@@ -33,6 +34,12 @@ failed stage's row says ``failed`` and the command names its log. ``OUT/recipe.j
 training settings: a command with other ones is refused for that folder, except for the evaluation
 settings (another ``--eval-seed`` or ``--subsets`` is a new evaluation stage, its own row). One job
 writes an output folder at a time.
+
+``--state`` runs the task's state recipe (``mv-train --recipe {insertion,stack-small,stack-large}-state``:
+privileged object positions, a diagnosis of the RL recipe, never a paper result) through the same
+stages: ``collect`` records ``--demos`` (default 1,000) state demonstrations (``OUT/demos_state``),
+``seeds`` trains the runs q0 .. q{N-1} alike, two at a time (no pretraining), and the evaluation
+acts with the recipe's CEM (default 200 episodes from seed 4,000,000, the state figures' scenes).
 """
 
 from __future__ import annotations
@@ -51,6 +58,8 @@ RECIPE = "stack-large-image"
 """The mv_maniskill.recipes preset every run starts from."""
 TRAINING_STAGES = ("collect", "pretrain_q0", "more_seeds")
 """The stages the ``training`` row of stages.csv sums."""
+STATE_TRAINING_STAGES = ("collect", "seeds")
+"""The same for ``--state``, whose seeds share no pretraining."""
 STAGE_FIELDS = ["stage", "seconds", "status"]
 SEEDS_AT_ONCE = 2
 """Q-learning runs of the more_seeds stage that run side by side."""
@@ -63,10 +72,15 @@ class RecipeConfig:
 
     task: str = "MVStackLarge-v1"
     """Task id, one of mv_maniskill.TASKS."""
-    demos: int = 300
-    """Demonstrations to record (images, and the same episodes as state labels)."""
-    encoder: str = "mv_dropout"
-    """Image encoder of every run: sv_shoulder, sv_rgbd, mv_towers, mv_siamese, mv_dropout or mv_qagg."""
+    state: bool = False
+    """Run the task's state recipe (privileged object positions, a diagnosis, never a paper result)
+    instead of the image recipe: state demonstrations only, every seed trained alike."""
+    demos: int | None = None
+    """Demonstrations to record (images, and the same episodes as state labels); default 300, with
+    --state 1,000 (state only)."""
+    encoder: str | None = None
+    """Encoder of every run: sv_shoulder, sv_rgbd, mv_towers, mv_siamese, mv_dropout (the default) or
+    mv_qagg; with --state a state_mlp* encoder, default the state recipe's."""
     pretrain_updates: int | None = None
     """Pretraining steps of run q0 (default 16,000; 32,000 for the single-view encoders)."""
     q_seeds: int = 5
@@ -76,12 +90,14 @@ class RecipeConfig:
     seed_base: int = 0
     """Run qK gets --seed SEED_BASE+K: another value makes another training seed of the same recipe
     (other initial weights and batches for the pretraining and every Q-learning seed)."""
-    train_eval_episodes: int = 20
-    """Greedy episodes of each Q-learning run's own evaluations (mv-train --eval-episodes)."""
-    eval_episodes: int = 100
-    """Greedy episodes per camera subset of the ensemble's evaluation."""
-    eval_seed: int = 11_000_000
-    """Seed of the ensemble's first evaluation episode (episodes no run trained on)."""
+    train_eval_episodes: int | None = None
+    """Greedy episodes of each Q-learning run's own evaluations (mv-train --eval-episodes); default
+    20, with --state the state recipe's (2: its score is the ensemble's evaluation)."""
+    eval_episodes: int | None = None
+    """Greedy episodes per camera subset of the ensemble's evaluation; default 100, with --state 200."""
+    eval_seed: int | None = None
+    """Seed of the ensemble's first evaluation episode (episodes no run trained on); default
+    11,000,000, with --state 4,000,000."""
     subsets: tuple[str, ...] | None = None
     """Camera subsets of the ensemble's evaluation, each as camera names joined by '+', or all (every
     subset of the encoder's views); default all the encoder's views together."""
@@ -97,12 +113,63 @@ class RecipeConfig:
 
     # -- what the settings imply ------------------------------------------------------------------
     @property
+    def state_recipe(self) -> str:
+        """The mv_maniskill.recipes preset of --state's runs (the task's state recipe)."""
+        from mv_maniskill import recipes
+
+        if self.task not in recipes.TASK_NAMES:
+            raise ValueError(
+                f"--state needs a task with a state recipe, one of {', '.join(recipes.TASK_NAMES)}; got {self.task}"
+            )
+        return f"{recipes.TASK_NAMES[self.task][0]}-state"
+
+    @property
+    def model(self) -> str:
+        """The encoder of every run."""
+        if self.encoder is not None:
+            return self.encoder
+        if self.state:
+            from mv_maniskill import recipes
+
+            return recipes.get(self.state_recipe).settings.get("encoder", "state_mlp")
+        return "mv_dropout"
+
+    @property
+    def num_demos(self) -> int:
+        return self.demos if self.demos is not None else (1000 if self.state else 300)
+
+    @property
+    def train_eval(self) -> int:
+        if self.train_eval_episodes is not None:
+            return self.train_eval_episodes
+        if self.state:
+            from mv_maniskill import recipes
+
+            return recipes.get(self.state_recipe).preset().eval_episodes
+        return 20
+
+    @property
+    def episodes(self) -> int:
+        """Greedy episodes of the ensemble's evaluation (per camera subset)."""
+        return self.eval_episodes if self.eval_episodes is not None else (200 if self.state else 100)
+
+    @property
+    def first_eval_seed(self) -> int:
+        return self.eval_seed if self.eval_seed is not None else (4_000_000 if self.state else 11_000_000)
+
+    @property
     def single_view(self) -> bool:
-        return self.encoder.startswith("sv_")
+        return self.model.startswith("sv_")
+
+    @property
+    def training_stages(self) -> tuple[str, ...]:
+        return STATE_TRAINING_STAGES if self.state else TRAINING_STAGES
 
     @property
     def pretrain(self) -> int:
-        """q0's pretraining steps: the paper gives its single-view models twice the updates."""
+        """q0's pretraining steps: the paper gives its single-view models twice the updates (none with --state)."""
+        if self.state:
+            return 0
         return self.pretrain_updates if self.pretrain_updates is not None else 16000 * (1 + self.single_view)
 
     @property
@@ -111,7 +178,9 @@ class RecipeConfig:
 
     @property
     def output(self) -> str:
-        return self.out if self.out is not None else f"runs/recipe_{self.task}_{self.demos}"
+        if self.out is not None:
+            return self.out
+        return f"runs/recipe_{self.task}_{'state_' * self.state}{self.num_demos}"
 
     @property
     def demo_source(self) -> str:
@@ -121,35 +190,40 @@ class RecipeConfig:
     @property
     def demo_images(self) -> str:
         """The image demonstrations every run learns from (sv_rgbd's, with depth, are its own)."""
-        if self.encoder == "sv_rgbd":
+        if self.state:
+            return f"{self.demo_source}/demos_state"
+        if self.model == "sv_rgbd":
             return f"{self.output}/demos_rgbd"
         return f"{self.demo_source}/demos_rgb"
 
     @property
     def eval_subsets(self) -> tuple[str, ...]:
         """The evaluation's subsets as given to mv-eval (``("all",)``: every subset)."""
+        if self.state:
+            return ("state",)
         if self.subsets:
             return tuple(self.subsets)
         return ("shoulder",) if self.single_view else ("shoulder+left+right",)
 
     @property
     def evaluate_stage(self) -> str:
-        return f"evaluate_{self.eval_seed}_{'_'.join(self.eval_subsets)}"
+        return f"evaluate_{self.first_eval_seed}_{'_'.join(self.eval_subsets)}"
 
     def training_settings(self) -> dict:
         """What the training stages' outputs depend on (recipe.json of the output folder)."""
-        return {
+        out = {
             "task": self.task,
-            "demos": self.demos,
-            "encoder": self.encoder,
+            "demos": self.num_demos,
+            "encoder": self.model,
             "pretrain_updates": self.pretrain,
             "q_seeds": self.q_seeds,
             "offline_updates": self.offline,
             "seed_base": self.seed_base,
-            "train_eval_episodes": self.train_eval_episodes,
+            "train_eval_episodes": self.train_eval,
             "pretrained_from": self.pretrained_from,
             "demos_from": self.demos_from,
         }
+        return {**out, "state": True} if self.state else out  # an image folder's file is as it was
 
 
 def encoder_args(encoder: str) -> list[str]:
@@ -164,6 +238,12 @@ def encoder_args(encoder: str) -> list[str]:
 def qlearn_args(cfg: RecipeConfig, k: int) -> list[str]:
     """The mv-train arguments of run qK (without ``--resume``)."""
     out = cfg.output
+    if cfg.state:  # every seed alike: the state recipe on the state demonstrations
+        return [
+            "--recipe", cfg.state_recipe, "--task", cfg.task, "--encoder", cfg.model, "--demo-dir",
+            cfg.demo_images, "--offline-updates", str(cfg.offline), "--eval-episodes", str(cfg.train_eval),
+            "--no-progress", "--seed", str(cfg.seed_base + k), "--output-dir", out, "--run-name", f"q{k}",
+        ]  # fmt: skip
     if k == 0 and not cfg.pretrained_from:  # q0 pretrains the read-out the others start from
         start = [
             "--pretrain-state-dir",
@@ -174,23 +254,25 @@ def qlearn_args(cfg: RecipeConfig, k: int) -> list[str]:
     else:
         start = ["--pretrained-from", cfg.pretrained_from or f"{out}/q0"]
     return [
-        "--recipe", RECIPE, "--task", cfg.task, "--encoder", cfg.encoder, *encoder_args(cfg.encoder),
+        "--recipe", RECIPE, "--task", cfg.task, "--encoder", cfg.model, *encoder_args(cfg.model),
         "--demo-dir", cfg.demo_images, *start, "--offline-updates", str(cfg.offline),
-        "--eval-episodes", str(cfg.train_eval_episodes), "--no-progress", "--seed", str(cfg.seed_base + k),
+        "--eval-episodes", str(cfg.train_eval), "--no-progress", "--seed", str(cfg.seed_base + k),
         "--output-dir", out, "--run-name", f"q{k}",
     ]  # fmt: skip
 
 
 def collect_args(cfg: RecipeConfig) -> list[list[str]]:
     """The mv-collect argument lists of the collect stage (none when --demos-from's are used as they are)."""
-    out, common = cfg.output, ["--task", cfg.task]
-    state = [*common, "--out", f"{out}/demos_state", "--episodes", str(cfg.demos), "--state", "--no-progress"]
-    if cfg.encoder == "sv_rgbd":
-        rgbd = [*common, "--out", cfg.demo_images, "--episodes", str(cfg.demos), "--cameras", "shoulder"]
+    out, common, n = cfg.output, ["--task", cfg.task], str(cfg.num_demos)
+    state = [*common, "--out", f"{out}/demos_state", "--episodes", n, "--state", "--no-progress"]
+    if cfg.state:
+        return [] if cfg.demos_from else [state]
+    if cfg.model == "sv_rgbd":
+        rgbd = [*common, "--out", cfg.demo_images, "--episodes", n, "--cameras", "shoulder"]
         return [[*rgbd, "--no-progress"]] + ([] if cfg.demos_from else [state])
     if cfg.demos_from:
         return []
-    rgb = [*common, "--out", f"{out}/demos_rgb", "--episodes", str(cfg.demos), "--no-depth", "--no-progress"]
+    rgb = [*common, "--out", f"{out}/demos_rgb", "--episodes", n, "--no-depth", "--no-progress"]
     return [rgb, state]
 
 
@@ -201,8 +283,8 @@ def evaluate_args(cfg: RecipeConfig) -> list[str]:
     args = ["--run", f"{out}/q0"]
     if members:
         args += ["--ensemble", *members]
-    args += ["--episodes", str(cfg.eval_episodes), "--seed", str(cfg.eval_seed)]
-    if cfg.eval_subsets != ("all",):
+    args += ["--episodes", str(cfg.episodes), "--seed", str(cfg.first_eval_seed)]
+    if cfg.eval_subsets not in (("all",), ("state",)):
         args += ["--subsets", *cfg.eval_subsets]
     return args + ["--out", f"{out}/eval_ensemble", "--no-progress"]
 
@@ -216,18 +298,36 @@ def validate(cfg: RecipeConfig) -> None:
     from mv_maniskill.tasks import check_task
 
     check_task(cfg.task)
-    images = [e for e in ENCODERS if e not in PRIVILEGED_ENCODERS]
-    if cfg.encoder not in images:
-        raise ValueError(f"unknown image encoder {cfg.encoder!r}; valid encoders are {', '.join(images)}")
+    if cfg.state:
+        cfg.state_recipe  # noqa: B018  (a task without a state recipe is refused here)
+        states = sorted(PRIVILEGED_ENCODERS)
+        if cfg.model not in states:
+            raise ValueError(
+                f"--state trains on object positions: --encoder must be a state encoder, one of "
+                f"{', '.join(states)}; got {cfg.model!r}"
+            )
+        for flag, value in (("--pretrain-updates", cfg.pretrain_updates), ("--pretrained-from", cfg.pretrained_from),
+                            ("--subsets", cfg.subsets)):  # fmt: skip
+            if value is not None:
+                raise ValueError(
+                    f"{flag} is for the image recipe; --state has no pretraining and no camera subsets"
+                )
+    else:
+        images = [e for e in ENCODERS if e not in PRIVILEGED_ENCODERS]
+        if cfg.model not in images:
+            raise ValueError(
+                f"unknown image encoder {cfg.model!r}; valid encoders are {', '.join(images)} "
+                "(state encoders with --state)"
+            )
     counts = {
-        "--demos": (cfg.demos, 1),
+        "--demos": (cfg.num_demos, 1),
         "--q-seeds": (cfg.q_seeds, 1),
-        "--pretrain-updates": (cfg.pretrain, 1),
+        "--pretrain-updates": (cfg.pretrain, 0 if cfg.state else 1),
         "--offline-updates": (cfg.offline, 0),
         "--seed-base": (cfg.seed_base, 0),
-        "--train-eval-episodes": (cfg.train_eval_episodes, 1),
-        "--eval-episodes": (cfg.eval_episodes, 1),
-        "--eval-seed": (cfg.eval_seed, 0),
+        "--train-eval-episodes": (cfg.train_eval, 1),
+        "--eval-episodes": (cfg.episodes, 1),
+        "--eval-seed": (cfg.first_eval_seed, 0),
     }
     for flag, (value, least) in counts.items():
         if value < least:
@@ -237,7 +337,9 @@ def validate(cfg: RecipeConfig) -> None:
             f"--print-args must name a run from 0 to {cfg.q_seeds - 1} (--q-seeds), got {cfg.print_args}"
         )
     views = ("shoulder",) if cfg.single_view else interface.CAMERAS
-    if "all" in cfg.eval_subsets:
+    if cfg.state:
+        pass
+    elif "all" in cfg.eval_subsets:
         if len(cfg.eval_subsets) > 1:
             raise ValueError(f"--subsets all stands alone (every subset), got {' '.join(cfg.eval_subsets)}")
     else:
@@ -259,7 +361,10 @@ def check_inputs(cfg: RecipeConfig) -> None:
             raise FileNotFoundError(
                 f"--demos-from {src}: no such folder; give an earlier mv-recipe --out folder"
             )
-        needed = ["demos_state"] + ([] if cfg.encoder == "sv_rgbd" else ["demos_rgb", "stages.csv"])
+        if cfg.state:
+            needed = ["demos_state", "stages.csv"]
+        else:
+            needed = ["demos_state"] + ([] if cfg.model == "sv_rgbd" else ["demos_rgb", "stages.csv"])
         missing = [n for n in needed if not (src / n).exists()]
         if missing:
             raise FileNotFoundError(
@@ -297,11 +402,13 @@ def check_settings(cfg: RecipeConfig) -> None:
 class Stages:
     """The rows of ``OUT/stages.csv``: ``stage, seconds, status`` (done, reused, failed, total),
     one per stage in the order they run, rewritten atomically after every change. A file written before the status column
-    existed holds finished stages only: its rows read as done (``training`` as total)."""
+    existed holds finished stages only: its rows read as done (``training`` as total). ``training``:
+    the stages the ``training`` row sums."""
 
-    def __init__(self, folder: str | os.PathLike):
+    def __init__(self, folder: str | os.PathLike, training: tuple[str, ...] = TRAINING_STAGES):
         from mv_maniskill.data import read_csv
 
+        self.training = training
         self.path = Path(folder) / "stages.csv"
         self.rows: dict[str, dict[str, str]] = {}
         if self.path.exists():
@@ -323,13 +430,13 @@ class Stages:
 
     def total(self) -> None:
         """The ``training`` row, once every training stage is done."""
-        if all(self.done(s) for s in TRAINING_STAGES):
-            self.set("training", sum(self.seconds(s) for s in TRAINING_STAGES), "total")
+        if all(self.done(s) for s in self.training):
+            self.set("training", sum(self.seconds(s) for s in self.training), "total")
 
     def write(self) -> None:
         from mv_maniskill.data import atomic_write_csv
 
-        first = [*TRAINING_STAGES, "training"]  # then the evaluations, as they were added
+        first = [*self.training, "training"]  # then the evaluations, as they were added
         order = [s for s in first if s in self.rows] + [s for s in self.rows if s not in first]
         atomic_write_csv(self.path, [self.rows[s] for s in order], STAGE_FIELDS)
 
@@ -430,18 +537,32 @@ def run_recipe(cfg: RecipeConfig) -> Stages:
     check_inputs(cfg)
     with FolderLock(out):  # one job per output folder
         check_settings(cfg)
-        stages = Stages(out)
-        plan = [
-            ("collect", lambda: [("mv-collect", _command("collect", a), None) for a in collect_args(cfg)], 1),
-            ("pretrain_q0", lambda: [qlearn_job(cfg, 0)], 1),
-            ("more_seeds", lambda: [qlearn_job(cfg, k) for k in range(1, cfg.q_seeds)], SEEDS_AT_ONCE),
-            (cfg.evaluate_stage, lambda: [("mv-eval", _command("evaluate", evaluate_args(cfg)), None)], 1),
-        ]
+        stages = Stages(out, cfg.training_stages)
+        collect = (
+            "collect",
+            lambda: [("mv-collect", _command("collect", a), None) for a in collect_args(cfg)],
+            1,
+        )
+        evaluate = (
+            cfg.evaluate_stage,
+            lambda: [("mv-eval", _command("evaluate", evaluate_args(cfg)), None)],
+            1,
+        )
+        if cfg.state:  # no pretraining: every seed alike, two at a time
+            seeds = ("seeds", lambda: [qlearn_job(cfg, k) for k in range(cfg.q_seeds)], SEEDS_AT_ONCE)
+            plan = [collect, seeds, evaluate]
+        else:
+            plan = [
+                collect,
+                ("pretrain_q0", lambda: [qlearn_job(cfg, 0)], 1),
+                ("more_seeds", lambda: [qlearn_job(cfg, k) for k in range(1, cfg.q_seeds)], SEEDS_AT_ONCE),
+                evaluate,
+            ]
         for n, (stage, jobs, at_once) in enumerate(plan, start=1):
             head = f"[mv-recipe] {n}/{len(plan)} {stage}"
             if stages.done(stage):
                 print(f"{head}: done before ({stages.rows[stage]['seconds']} s), skipped", flush=True)
-            elif stage == "collect" and cfg.demos_from and cfg.encoder != "sv_rgbd":
+            elif stage == "collect" and cfg.demos_from and (cfg.state or cfg.model != "sv_rgbd"):
                 seconds = collect_seconds(cfg.demos_from)
                 stages.set(stage, seconds, "reused")
                 print(
@@ -460,7 +581,7 @@ def run_recipe(cfg: RecipeConfig) -> Stages:
                     raise StageFailed(f"stage {stage} failed: {e}") from None
                 stages.set(stage, round(time.monotonic() - t0), "done")
                 print(f"{head}: done in {stages.rows[stage]['seconds']} s", flush=True)
-            if stage == "more_seeds":
+            if stage == cfg.training_stages[-1]:
                 stages.total()
         return stages
 
