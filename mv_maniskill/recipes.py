@@ -152,12 +152,16 @@ STATE_TASK_SETTINGS: dict[str, dict[str, Any]] = {
     "MVStackSmall-v1": dict(encoder="state_mlp_rel_sorted"),
     # the same encoder with a cheaper learner, the settings it was measured with on Insertion
     # (7-19 % of 100 at five training seeds, 12.2 % pooled, against 1 and 8 % for state_mlp with them
-    # and 3 % for state_mlp with the learner above)
+    # and 3 % for state_mlp with the learner above); acting to a millimetre (CEM 64 x 5, std floor
+    # 0.005: the seat leaves 4.5 mm a side): five seeds as one ensemble 46.0 % of 200 against 22.0 %
+    # acting 64 x 2 with the default 5 mm floor (docs/results.md, "Acting to a millimetre")
     "MVInsertion-v1": dict(
         encoder="state_mlp_rel_sorted",
         num_envs=1,
         head_hidden=128,
         cem=CEMConfig(num_samples=16, iterations=2),
+        act_cem_iterations=5,
+        act_cem_min_std=0.005,
     ),
 }
 """Each task's state settings beside :data:`STATE_SETTINGS`."""
@@ -168,7 +172,10 @@ STATE_COMMAND = (
     "--num-envs {num_envs} --eval-interval 100000 --eval-episodes 2 --learner.n-step 3 --embed-dim 256 "
     "--learner.lr 1e-4 --head-merge concat --learner.cql-weight 1.0{extra}"
 )
-STATE_COMMAND_EXTRA = {"MVInsertion-v1": " --head-hidden 128 --cem.num-samples 16 --cem.iterations 2"}
+STATE_COMMAND_EXTRA = {
+    "MVInsertion-v1": " --head-hidden 128 --cem.num-samples 16 --cem.iterations 2 --act-cem-iterations 5 "
+    "--act-cem-min-std 0.005"
+}
 """The flags of :data:`STATE_TASK_SETTINGS` that :data:`STATE_COMMAND` does not name."""
 
 
@@ -251,7 +258,7 @@ TASK_NAMES = {
 STATE_SOURCES = {
     "MVStackLarge-v1": "results/stack_large__state_mlp__offline_cql1",
     "MVStackSmall-v1": "results/stack_small__state_mlp_rel_sorted__offline",
-    "MVInsertion-v1": "results/insertion__state_mlp_rel_sorted__offline",
+    "MVInsertion-v1": "results/insertion__state_mlp_rel_sorted__recipe_q0",
 }
 IMAGE_SOURCES = {
     "MVStackLarge-v1": "results/stack_large__mv_dropout__recipe300_q0",

@@ -196,7 +196,7 @@ def test_a_state_recipe_is_the_command_of_its_results_run(name):
         == {
             "stack-large-state": "results/stack_large__state_mlp__offline_cql1",
             "stack-small-state": "results/stack_small__state_mlp_rel_sorted__offline",
-            "insertion-state": "results/insertion__state_mlp_rel_sorted__offline",
+            "insertion-state": "results/insertion__state_mlp_rel_sorted__recipe_q0",
         }[name]
     )
     ran = tyro.cli(TrainConfig, args=command_flags(recipe.source))

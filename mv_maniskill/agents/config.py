@@ -193,7 +193,9 @@ class TrainConfig:
     The action CEM returns is one of its samples, so this floor, with enough iterations to reach it,
     bounds how precisely it acts: Insertion's seat leaves 4.5 mm a side, and the default 0.05 is 5 mm.
     From 9 steps before the end of 20 successful Insertion demonstrations, a reverse-curriculum agent
-    solved 7 acting with 64 samples x 2 iterations and 0.05, 11 with 64 x 5 and 0.005."""
+    solved 7 acting with 64 samples x 2 iterations and 0.05, 11 with 64 x 5 and 0.005; from the real
+    start, five state seeds as one ensemble 22.0 % of 200 and 46.0 % (the recipe insertion-state's
+    acting; docs/results.md, "Acting to a millimetre")."""
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
     """Exploration while collecting."""
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)

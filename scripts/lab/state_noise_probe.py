@@ -16,7 +16,7 @@ corrects for), its target (``place``: the slot or the block to stack on) or both
 position off by Gaussian noise of std ``sigma`` per coordinate, per episode or per step.
 
     python scripts/lab/state_noise_probe.py --run results/stack_large__state_mlp__offline_cql1 --sigmas 0 0.01 0.02
-    python scripts/lab/state_noise_probe.py --run results/insertion__state_mlp_rel_sorted__offline_ensemble5 --objects target --sigmas 0 0.002 0.004
+    python scripts/lab/state_noise_probe.py --run results/insertion__state_mlp_rel_sorted__recipe_ensemble5 --objects target --sigmas 0 0.002 0.004
     python scripts/lab/state_noise_probe.py --policy oracle --task MVInsertion-v1 --objects held --sigmas 0 0.002 0.004
 """
 
