@@ -189,7 +189,8 @@ class RecipeConfig:
 
     @property
     def demo_images(self) -> str:
-        """The image demonstrations every run learns from (sv_rgbd's, with depth, are its own)."""
+        """The demonstrations every run learns from: images (sv_rgbd's, with depth, are its own), or
+        with --state the state episodes."""
         if self.state:
             return f"{self.demo_source}/demos_state"
         if self.model == "sv_rgbd":
