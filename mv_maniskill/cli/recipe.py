@@ -123,16 +123,18 @@ class RecipeConfig:
             )
         return f"{recipes.TASK_NAMES[self.task][0]}-state"
 
+    def state_preset(self):
+        """The state recipe's TrainConfig (its encoder, evaluation and offline updates are --state's defaults)."""
+        from mv_maniskill import recipes
+
+        return recipes.get(self.state_recipe).preset()
+
     @property
     def model(self) -> str:
         """The encoder of every run."""
         if self.encoder is not None:
             return self.encoder
-        if self.state:
-            from mv_maniskill import recipes
-
-            return recipes.get(self.state_recipe).settings.get("encoder", "state_mlp")
-        return "mv_dropout"
+        return self.state_preset().encoder if self.state else "mv_dropout"
 
     @property
     def num_demos(self) -> int:
@@ -142,11 +144,7 @@ class RecipeConfig:
     def train_eval(self) -> int:
         if self.train_eval_episodes is not None:
             return self.train_eval_episodes
-        if self.state:
-            from mv_maniskill import recipes
-
-            return recipes.get(self.state_recipe).preset().eval_episodes
-        return 20
+        return self.state_preset().eval_episodes if self.state else 20
 
     @property
     def episodes(self) -> int:
@@ -174,7 +172,9 @@ class RecipeConfig:
 
     @property
     def offline(self) -> int:
-        return self.offline_updates if self.offline_updates is not None else 5000 * (1 + self.single_view)
+        if self.offline_updates is not None:
+            return self.offline_updates
+        return self.state_preset().offline_updates if self.state else 5000 * (1 + self.single_view)
 
     @property
     def output(self) -> str:
