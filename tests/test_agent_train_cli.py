@@ -333,6 +333,7 @@ def test_config_json_round_trips_every_setting(tmp_path):
         task="MVStackLarge-v1",
         encoder="sv_shoulder",
         demo_dir=Path("demos/x"),
+        more_demo_dirs=(Path("demos/y"), Path("demos/z")),
         dropout_all_views=None,
         gamma=0.95,
         learner=LearnerConfig(n_step=3, precision="bfloat16"),
@@ -344,6 +345,7 @@ def test_config_json_round_trips_every_setting(tmp_path):
     run.write_config(cfg)
     back = TrainConfig.from_dict(json.loads(run.config_path.read_text()))
     assert back == cfg and isinstance(back.demo_dir, Path) and back.views == ("shoulder",)
+    assert back.more_demo_dirs == (Path("demos/y"), Path("demos/z"))
     # a run written before a setting existed keeps what it did then, not today's default
     old = cfg.to_dict()
     for k in ("layer_norm", "action_features", "act_cem_samples"):

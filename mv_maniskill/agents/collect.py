@@ -128,6 +128,35 @@ class QPolicy:
         return a.cpu().numpy(), torch.sigmoid(s).cpu().numpy()
 
 
+class EpisodeSeededQPolicy(QPolicy):
+    """A :class:`QPolicy` whose CEM draws for an env's step ``t`` of the episode reset with seed ``s``
+    come from a generator seeded with ``(base_seed, s, t)`` alone, each env acted on by itself: an
+    episode then depends on its reset seed only, not on which episodes share the batch or came before
+    (``mv-collect --policy agent`` keeps its promise that a stopped and extended collection, or one
+    with more workers, holds the same episodes). The :class:`Collector` calls :meth:`act_at`."""
+
+    def __init__(self, qnet: QNetwork, cem: CEMSampler, base_seed: int = 0):
+        super().__init__(qnet, cem, torch.Generator())
+        self.base_seed = int(base_seed)
+
+    def draw_seed(self, episode_seed: int, step: int) -> int:
+        """The CEM generator's seed at step ``step`` of the episode reset with ``episode_seed``."""
+        return int(np.random.SeedSequence([self.base_seed, episode_seed, step]).generate_state(1)[0])
+
+    def act_at(
+        self, obs: dict[str, np.ndarray], episode_seeds: Sequence[int], steps: Sequence[int]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`QPolicy.act` one env at a time; env ``i`` is at step ``steps[i]`` of the episode
+        reset with ``episode_seeds[i]`` (-1, an env with no episode left: its action is unused)."""
+        actions, values = [], []
+        for i in range(len(obs["gripper"])):
+            self.generator.manual_seed(self.draw_seed(max(int(episode_seeds[i]), 0), int(steps[i])))
+            a, q = self.act(_index(obs, slice(i, i + 1)))
+            actions.append(a)
+            values.append(q)
+        return np.concatenate(actions), np.concatenate(values)
+
+
 def explore(actions: np.ndarray, config: ExplorationConfig, rng: np.random.Generator) -> np.ndarray:
     """Epsilon-random actions and displacement noise in proportion to the move around ``actions`` (B, 6)."""
     a = actions.copy()
@@ -346,7 +375,11 @@ class Collector:
         if replaying.all():  # every env sends a start's prefix: nothing for the policy to choose
             actions = np.zeros((self.envs.num_envs, interface.ACTION_DIM), np.float32)
         else:
-            actions, self.last_q = self.policy.act(self.obs)
+            if hasattr(self.policy, "act_at"):  # acts on what each env's episode is (EpisodeSeededQPolicy)
+                steps = [len(b.actions) for b in self.buffers]
+                actions, self.last_q = self.policy.act_at(self.obs, self.episode_seeds, steps)
+            else:
+                actions, self.last_q = self.policy.act(self.obs)
             if self.explore_config is not None:
                 actions = explore(actions, self.explore_config, self.rng)
         for i in np.flatnonzero(replaying):  # a start's prefix: its recorded action, then the next

@@ -65,6 +65,9 @@ def _from_json(tp: Any, value: Any) -> Any:
     if tp is Path:
         return Path(value)
     if origin is tuple:
+        args = typing.get_args(tp)
+        if len(args) == 2 and args[1] is Ellipsis:  # tuple[X, ...]: each element as X (paths)
+            return tuple(_from_json(args[0], v) for v in value)
         return tuple(value)
     return value
 
@@ -174,6 +177,9 @@ class TrainConfig:
     """Run folder to resume from its last checkpoint (the other flags must match its config)."""
     demo_dir: Path | None = None
     """Episode folder (mv_maniskill.data format) seeding the replay; for MVSynthetic-v0 scripted demos are recorded when omitted."""
+    more_demo_dirs: tuple[Path, ...] = ()
+    """Further episode folders loaded into the demonstration replay beside demo_dir, with the same
+    checks: e.g. a trained agent's greedy episodes (``mv-collect --policy agent``)."""
     pretraining: Flat[PretrainConfig] = field(default_factory=PretrainConfig)
     """Where the encoder starts (:class:`mv_maniskill.agents.pretrain.PretrainConfig`)."""
     synthetic_demos: int = 300
@@ -283,6 +289,10 @@ class TrainConfig:
             )
         if self.demo_dir is not None:
             self.check_episodes("demo_dir", self.demo_dir)
+        if self.more_demo_dirs and self.demo_dir is None:
+            raise UsageError("more_demo_dirs adds to the demonstrations of demo_dir: pass --demo-dir too")
+        for path in self.more_demo_dirs:
+            self.check_episodes("more_demo_dirs", path)
         if self.curriculum.reverse:
             if self.demo_dir is None:
                 raise UsageError("curriculum.reverse starts episodes inside demonstrations: pass --demo-dir")

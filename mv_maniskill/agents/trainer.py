@@ -231,11 +231,13 @@ class Trainer:
     def load_demos(self) -> None:
         cfg = self.cfg
         if cfg.demo_dir is not None:
-            try:
-                demos = EpisodeDir(cfg.demo_dir)
-                self.replay.add_demos(demos, cfg.views)
-            except (FileNotFoundError, ValueError) as e:
-                raise UsageError(f"demo_dir: {e}") from None
+            for name, path in [("demo_dir", cfg.demo_dir)] + [
+                ("more_demo_dirs", p) for p in cfg.more_demo_dirs
+            ]:
+                try:
+                    self.replay.add_demos(EpisodeDir(path), cfg.views)
+                except (FileNotFoundError, ValueError) as e:
+                    raise UsageError(f"{name}: {e}") from None
         elif cfg.task == SYNTHETIC_TASK and cfg.synthetic_demos > 0:
             demos = record_demos(
                 self.folder.demos_path, cfg.synthetic_demos, cfg.seed, cfg.resolution, cfg.obs_mode

@@ -1,4 +1,5 @@
-"""``mv-collect``: record scripted demonstration episodes of a task into an episode folder.
+"""``mv-collect``: record scripted demonstration episodes of a task (or a trained agent's greedy
+episodes) into an episode folder.
 
 Every episode is one ``episode_XXXXXX.npz`` in the :mod:`mv_maniskill.data` format (camera images,
 gripper state, actions, rewards, done flags, success), written atomically. Episode ``i`` resets the
@@ -9,9 +10,16 @@ out by the agent's :class:`~mv_maniskill.agents.collect.Collector` on a vector e
 hold the scripted policy (:mod:`mv_maniskill.scripted.vector`); ``--workers N`` makes that N worker
 processes (Gymnasium's ``AsyncVectorEnv``), the same episodes as one process would write.
 
+``--policy agent --agent RUN`` records a trained agent's greedy episodes instead (a run of mv-train
+or an ensemble folder, acting as mv-eval does with the run's acting CEM; its CEM draws are seeded
+per episode and step, :class:`~mv_maniskill.agents.collect.EpisodeSeededQPolicy`, so the same
+promises hold). Such a folder can join the demonstrations of a training run
+(``mv-train --more-demo-dirs``): the agent's own successes and near misses as data.
+
 Example::
 
     mv-collect --task MVInsertion-v1 --episodes 200 --out demos/insertion --workers 2
+    mv-collect --task MVInsertion-v1 --state --policy agent --agent results/insertion__state_mlp_rel_sorted__recipe_ensemble5 --seed 10000 --episodes 400 --out demos/ins_agent
 """
 
 from __future__ import annotations
@@ -43,8 +51,12 @@ class CollectConfig:
     """Episode folder; created if missing, resumed (missing episodes written) if it exists."""
     episodes: int = 100
     """Number of episodes the folder holds when the command is done; those already there are kept."""
-    policy: Literal["oracle", "demo"] = "demo"
-    """Scripted policy: the privileged oracle, or the oracle with the demonstrator's errors."""
+    policy: Literal["oracle", "demo", "agent"] = "demo"
+    """Scripted policy: the privileged oracle, or the oracle with the demonstrator's errors; or
+    agent: the greedy episodes of the trained agent --agent."""
+    agent: Path | None = None
+    """For --policy agent: a run folder of mv-train, or an ensemble folder (ensemble.json); the
+    folder records what it reads (--state for a state agent, its cameras and resolution)."""
     noise: DemoConfig = field(default_factory=DemoConfig)
     """The demonstrator's errors (used by --policy demo)."""
     seed: int = 0
@@ -82,10 +94,47 @@ def validate(cfg: CollectConfig) -> None:
         raise ValueError(f"--resolution must be from 8 to 1024 pixels, got {cfg.resolution}")
     if cfg.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {cfg.workers}")
+    if (cfg.policy == "agent") != (cfg.agent is not None):
+        raise ValueError("--policy agent and --agent RUN go together (RUN: a run or ensemble folder)")
+    if cfg.agent is not None:
+        agent_config(cfg)
+
+
+def agent_config(cfg: CollectConfig):
+    """The training config of ``cfg.agent``'s (first) run; ``ValueError`` in one line when it cannot
+    act in this collection (another task, observations, cameras or resolution than it reads)."""
+    from mv_maniskill.agents.config import TrainConfig
+    from mv_maniskill.agents.run import ensemble_members, run_folder
+    from mv_maniskill.data import read_json
+
+    members = ensemble_members(cfg.agent)
+    folder = run_folder(members[0] if members else cfg.agent)
+    if not folder.config_path.is_file() or not folder.has_checkpoint():
+        raise ValueError(
+            f"--agent {cfg.agent} is not a run folder of mv-train (config.json and checkpoint.pt) "
+            "or an ensemble folder (ensemble.json)"
+        )
+    tcfg = TrainConfig.from_dict(read_json(folder.config_path, "run's config.json"))
+    wrong = []
+    if tcfg.task != cfg.task:
+        wrong.append(f"task {tcfg.task} (--task {tcfg.task})")
+    if tcfg.obs_mode == "state" and not cfg.state:
+        wrong.append("state observations (--state)")
+    elif tcfg.obs_mode != "state":
+        if cfg.state or (tcfg.uses_depth and not cfg.depth):
+            wrong.append(f"{tcfg.obs_mode} images (" + ("--no-state" if cfg.state else "--depth") + ")")
+        if tuple(cfg.cameras) != tuple(tcfg.views):
+            wrong.append(f"cameras {' '.join(tcfg.views)} in this order (--cameras {' '.join(tcfg.views)})")
+        if cfg.resolution != tcfg.resolution:
+            wrong.append(f"{tcfg.resolution} px images (--resolution {tcfg.resolution})")
+    if wrong:
+        raise ValueError(f"--agent {cfg.agent} reads " + "; ".join(wrong))
+    return tcfg
 
 
 def folder_meta(cfg: CollectConfig, policy, max_episode_steps: int | None) -> dict:
-    """What an episode folder records about how its episodes were made (JSON-normalised)."""
+    """What an episode folder records about how its episodes were made (JSON-normalised): a scripted
+    policy's settings, or the agent's (:func:`agent_settings`)."""
     from mv_maniskill.scripted import policy_settings
 
     meta = {
@@ -97,7 +146,7 @@ def folder_meta(cfg: CollectConfig, policy, max_episode_steps: int | None) -> di
         "seed": cfg.seed,
         "max_episode_steps": max_episode_steps,
         "step_penalty": itf.DEFAULT_STEP_PENALTY,
-        "policy": policy_settings(policy),
+        "policy": policy if isinstance(policy, dict) else policy_settings(policy),
         # folders written before the scene was rebuilt per episode cannot be extended reproducibly
         "fresh_scene_per_episode": True,
     }
@@ -134,9 +183,12 @@ def _collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None)
     from mv_maniskill.scripted import make_policy
     from mv_maniskill.scripted.vector import scripted_episodes
 
-    policy = make_policy(cfg.task, cfg.policy, 1, noise=cfg.noise, seed=cfg.seed)
+    if cfg.agent is not None:
+        policy, settings = agent_policy(cfg)
+    else:
+        policy = settings = make_policy(cfg.task, cfg.policy, 1, noise=cfg.noise, seed=cfg.seed)
     spec_steps = gym.spec(cfg.task).max_episode_steps
-    meta = folder_meta(cfg, policy, spec_steps)
+    meta = folder_meta(cfg, settings, spec_steps)
     if (Path(cfg.out) / "meta.json").exists() and "fresh_scene_per_episode" not in EpisodeDir(cfg.out).meta:
         # written before scenes were rebuilt per episode: complete, it is read as it is; extended, it
         # would mix episodes that depend on their predecessors with ones that do not
@@ -171,7 +223,8 @@ def _collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None)
         bar.set_postfix(success=f"{summary['successes']}/{summary['written']}")
 
     # episode i is reset with seed + i, each worker taking the next missing one as it finishes
-    episodes = scripted_episodes(
+    rollout = agent_episodes if cfg.agent is not None else scripted_episodes
+    episodes = rollout(
         cfg.task,
         policy,
         [cfg.seed + i for i in todo],
@@ -189,6 +242,47 @@ def _collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None)
     finally:
         bar.close()
     return summary
+
+
+def agent_policy(cfg: CollectConfig):
+    """``cfg.agent`` as an :class:`~mv_maniskill.agents.collect.EpisodeSeededQPolicy` (CEM draws seeded
+    with ``cfg.seed``, the episode's reset seed and the step), and what the folder's meta records of
+    it: its folder, every member's checkpoint digest, its env steps and the acting CEM."""
+    from mv_maniskill.agents.collect import EpisodeSeededQPolicy
+    from mv_maniskill.agents.run import load_agent, run_folder
+
+    from .evaluate import acting_cem
+
+    tcfg, qnet, _, env_steps, members = load_agent(cfg.agent)
+    cem = acting_cem(tcfg)
+    c = cem.config
+    settings = {
+        "kind": "agent",
+        "agent": str(cfg.agent),
+        "checkpoints": [run_folder(m).checkpoint_digest() for m in members],
+        "env_steps": int(env_steps),
+        "cem": {"samples": c.num_samples, "iterations": c.iterations, "min_std": c.min_std},
+    }
+    return EpisodeSeededQPolicy(qnet, cem, cfg.seed), settings
+
+
+def agent_episodes(task: str, policy, seeds, *, workers: int, view_idx, use_depth: bool, **env_kwargs):
+    """One greedy episode of ``policy`` per reset seed in ``seeds`` (in the order they finish), the
+    policy acting in this process on ``workers`` CPU env workers (:func:`scripted_episodes`'s shape)."""
+    import gymnasium as gym
+
+    from mv_maniskill.agents.collect import Collector
+    from mv_maniskill.envs import make_vec_env
+
+    seeds = list(seeds)
+    n = max(1, min(workers, len(seeds)))
+    envs = make_vec_env(task, n, autoreset_mode=gym.vector.AutoresetMode.DISABLED, **env_kwargs)
+    try:
+        col = Collector(envs, policy, view_idx, use_depth=use_depth, reset_seeds=seeds)
+        while not col.exhausted:
+            yield from (ep for _, ep in col.step())
+    finally:
+        envs.close()
 
 
 def env_kwargs(cfg: CollectConfig) -> dict:

@@ -22,8 +22,9 @@ Prints a table per policy: how many episodes reached each milestone, the median 
 the failed episodes stopped (the first milestone they missed, split by how they ended: terminate
 command or time limit); the closest alignment of a held block over its target; the tool's closest
 approach to a block in the episodes that never got over one; one line per episode;
-and a step-by-step trace of the first ``--trace`` episodes. ``--run`` gives the greedy agent (CEM
-settings as mv-eval's, ``--cem-samples`` overrides) and, for every policy, the env settings.
+and a step-by-step trace of the first ``--trace`` episodes. ``--run`` gives the greedy agent (a run, or an
+ensemble folder acting as ``mv-eval --ensemble`` does; CEM settings as mv-eval's, ``--cem-samples``,
+``--cem-iterations`` and ``--cem-min-std`` override) and, for every policy, the env settings.
 """
 
 from __future__ import annotations
@@ -419,7 +420,10 @@ def trace_text(e: dict) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument(
-        "--run", type=Path, default=None, help="run folder (or results/ folder) with checkpoint.pt"
+        "--run",
+        type=Path,
+        default=None,
+        help="run folder (or results/ folder) with checkpoint.pt, or an ensemble folder (ensemble.json)",
     )
     p.add_argument("--task", default=None, help="task id when there is no --run")
     p.add_argument(
@@ -475,9 +479,9 @@ def main() -> None:
     env_kwargs: dict = dict(obs_mode="state")
     task = args.task
     if args.run is not None:
-        from mv_maniskill.agents.run import load_run
+        from mv_maniskill.agents.run import load_agent
 
-        cfg, qnet, _, env_steps = load_run(args.run)
+        cfg, qnet, _, env_steps, _ = load_agent(args.run)
         if task is not None and task != cfg.task:
             p.error(f"--task {task} but the run is on {cfg.task}")
         task = cfg.task
