@@ -134,7 +134,7 @@ def agent_config(cfg: CollectConfig):
 
 def folder_meta(cfg: CollectConfig, policy, max_episode_steps: int | None) -> dict:
     """What an episode folder records about how its episodes were made (JSON-normalised): a scripted
-    policy's settings, or the agent's (:func:`agent_settings`)."""
+    policy's settings, or the agent's (:func:`agent_policy`)."""
     from mv_maniskill.scripted import policy_settings
 
     meta = {
