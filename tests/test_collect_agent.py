@@ -13,7 +13,6 @@ from mv_maniskill.data import EpisodeDir
 
 AGENT = "results/insertion__state_mlp_rel_sorted__recipe_q0"
 TASK = "MVInsertion-v1"
-KEYS = ("state", "gripper", "action", "reward", "terminated", "truncated", "success", "seed")
 
 
 def _cfg(out, episodes: int, workers: int = 1, **kw) -> collect.CollectConfig:

@@ -17,7 +17,7 @@ Torch tensors (ManiSkill's GPU vector env) are converted to numpy on arrival.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -450,6 +450,40 @@ class Collector:
         for i in ended:
             self.buffers[i] = _EpisodeBuffer(_index(new, i))
         return new
+
+
+def seeded_episodes(
+    task: str,
+    policy_for: Callable[[gym.vector.VectorEnv], Any],
+    seeds: Iterable[int],
+    *,
+    workers: int = 1,
+    view_idx: Sequence[int] = (),
+    use_depth: bool = False,
+    wrappers: Sequence[Callable[[gym.Env], gym.Env]] = (),
+    **env_kwargs: Any,
+) -> Iterator[dict[str, np.ndarray]]:
+    """One episode per reset seed in ``seeds`` (in the order they finish), rolled out by the
+    :class:`Collector` with the policy ``policy_for(envs)`` on ``workers`` CPU env workers (fewer when
+    there are fewer seeds), each wrapped in ``wrappers``; ``env_kwargs`` go to ``make_vec_env``. The
+    envs are closed when the iterator ends or is closed (mv-collect's and mv-scripted-eval's rollouts)."""
+    from mv_maniskill.envs import make_vec_env
+
+    seeds = list(seeds)
+    envs = make_vec_env(
+        task,
+        max(1, min(workers, len(seeds))),
+        wrappers=wrappers,
+        autoreset_mode=gym.vector.AutoresetMode.DISABLED,
+        **env_kwargs,
+    )
+    try:
+        col = Collector(envs, policy_for(envs), view_idx, use_depth=use_depth, reset_seeds=seeds)
+        while not col.exhausted:
+            for _, ep in col.step():
+                yield ep
+    finally:
+        envs.close()
 
 
 def evaluate(

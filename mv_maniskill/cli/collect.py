@@ -179,6 +179,7 @@ def _collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None)
     import gymnasium as gym
     from tqdm import tqdm
 
+    from mv_maniskill.agents.collect import seeded_episodes
     from mv_maniskill.data import EpisodeDir
     from mv_maniskill.scripted import make_policy
     from mv_maniskill.scripted.vector import scripted_episodes
@@ -222,17 +223,16 @@ def _collect(cfg: CollectConfig, on_episode: Callable[[int, dict], None] | None)
         bar.update(1)
         bar.set_postfix(success=f"{summary['successes']}/{summary['written']}")
 
-    # episode i is reset with seed + i, each worker taking the next missing one as it finishes
-    rollout = agent_episodes if cfg.agent is not None else scripted_episodes
-    episodes = rollout(
-        cfg.task,
-        policy,
-        [cfg.seed + i for i in todo],
-        workers=cfg.workers,
-        view_idx=range(len(cfg.cameras)),
-        use_depth=cfg.depth,
-        **env_kwargs(cfg),
+    # episode i is reset with seed + i, each worker taking the next missing one as it finishes; the
+    # scripted policy is copied into each env worker, an agent acts in this process
+    seeds = [cfg.seed + i for i in todo]
+    rollout = dict(
+        workers=cfg.workers, view_idx=range(len(cfg.cameras)), use_depth=cfg.depth, **env_kwargs(cfg)
     )
+    if cfg.agent is None:
+        episodes = scripted_episodes(cfg.task, policy, seeds, **rollout)
+    else:
+        episodes = seeded_episodes(cfg.task, lambda envs: policy, seeds, **rollout)
     try:
         with closing(episodes):  # on an interrupt the unfinished episodes are dropped, the envs closed
             for arrays in episodes:
@@ -264,25 +264,6 @@ def agent_policy(cfg: CollectConfig):
         "cem": {"samples": c.num_samples, "iterations": c.iterations, "min_std": c.min_std},
     }
     return EpisodeSeededQPolicy(qnet, cem, cfg.seed), settings
-
-
-def agent_episodes(task: str, policy, seeds, *, workers: int, view_idx, use_depth: bool, **env_kwargs):
-    """One greedy episode of ``policy`` per reset seed in ``seeds`` (in the order they finish), the
-    policy acting in this process on ``workers`` CPU env workers (:func:`scripted_episodes`'s shape)."""
-    import gymnasium as gym
-
-    from mv_maniskill.agents.collect import Collector
-    from mv_maniskill.envs import make_vec_env
-
-    seeds = list(seeds)
-    n = max(1, min(workers, len(seeds)))
-    envs = make_vec_env(task, n, autoreset_mode=gym.vector.AutoresetMode.DISABLED, **env_kwargs)
-    try:
-        col = Collector(envs, policy, view_idx, use_depth=use_depth, reset_seeds=seeds)
-        while not col.exhausted:
-            yield from (ep for _, ep in col.step())
-    finally:
-        envs.close()
 
 
 def env_kwargs(cfg: CollectConfig) -> dict:

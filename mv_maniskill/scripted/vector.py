@@ -94,23 +94,17 @@ def scripted_episodes(
     **env_kwargs: Any,
 ) -> Iterator[dict[str, np.ndarray]]:
     """One episode of the one-env scripted ``policy`` per reset seed in ``seeds`` (in the order they
-    finish), rolled out by the :class:`~mv_maniskill.agents.collect.Collector` on ``workers`` CPU env
+    finish), rolled out by :func:`~mv_maniskill.agents.collect.seeded_episodes` on ``workers`` CPU env
     workers that each hold a copy of the policy; ``env_kwargs`` go to ``make_vec_env``."""
-    from ..agents.collect import Collector
-    from ..envs import make_vec_env
+    from ..agents.collect import seeded_episodes
 
-    seeds = list(seeds)
-    envs = make_vec_env(
+    return seeded_episodes(
         task,
-        max(1, min(workers, len(seeds))),
+        ScriptedVectorPolicy,
+        seeds,
+        workers=workers,
+        view_idx=view_idx,
+        use_depth=use_depth,
         wrappers=[scripted_wrapper(policy)],
-        autoreset_mode=gym.vector.AutoresetMode.DISABLED,
         **env_kwargs,
     )
-    try:
-        col = Collector(envs, ScriptedVectorPolicy(envs), view_idx, use_depth=use_depth, reset_seeds=seeds)
-        while not col.exhausted:
-            for _, ep in col.step():
-                yield ep
-    finally:
-        envs.close()
