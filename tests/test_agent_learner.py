@@ -18,8 +18,9 @@ from mv_maniskill.agents import (
 )
 from mv_maniskill.agents.cem import CEMConfig
 from mv_maniskill.agents.collect import QPolicy
-from mv_maniskill.agents.networks import obs_to_tensors
+from mv_maniskill.agents.networks import QEnsemble, obs_to_tensors
 from mv_maniskill.agents.run import plain_state
+from mv_maniskill.agents.targets import compute_targets
 from mv_maniskill.synthetic import record_demos
 
 VIEWS = ("shoulder", "left", "right")
@@ -347,3 +348,78 @@ def test_proposing_the_data_s_next_action_keeps_the_targets_at_or_above_its_valu
     del batch["next_action"]
     with pytest.raises(ValueError, match="propose_data needs the batch's next_action"):
         learner.update(batch)
+
+
+def ensemble_learners(members: int, demos, seed: int = 0):
+    """A learner of one ``mv_towers`` network and one of ``members`` copies of it trained as one
+    ensemble, on the same replay (``mv_towers``: no random view draws, so the two see the same
+    numbers; no gradient clipping: it clips the members' gradients together)."""
+    set_deterministic(seed)
+    net = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=16, channels=8), 3, 16)
+    cfg = LearnerConfig(batch_size=16, lag_every=25, grad_clip=0.0)
+    one = Learner(copy.deepcopy(net), cfg, CEMSampler(), seed=seed)
+    ens = Learner(QEnsemble([copy.deepcopy(net) for _ in range(members)]), cfg, CEMSampler(), seed=seed)
+    replay = EpisodeReplay(10, (3, 16, 16), 6, seed=seed)
+    replay.add_demos(demos, VIEWS)
+    return one, ens, replay
+
+
+def test_an_ensemble_of_identical_critics_learns_as_its_one_network(tmp_path):
+    # every member regresses the ensemble's targets on the same batch, by the gradient of its own
+    # loss: with identical members the targets, CQL's pick and each member's update are the single
+    # network's, so a member that were left out, or fed another target or a share of the gradient,
+    # would differ
+    demos = record_demos(tmp_path / "demos", 10, seed=5)
+    one, ens, replay = ensemble_learners(2, demos)
+    for _ in range(5):
+        batch = replay.sample(16)
+        m1, m2 = one.update(batch), ens.update(batch)
+        assert m2["q/target_mean"] == pytest.approx(m1["q/target_mean"], abs=1e-5)
+    want = one.q.state_dict()
+    for member in ens.q.members:
+        for k, v in member.state_dict().items():
+            torch.testing.assert_close(v, want[k], rtol=1e-4, atol=1e-5, msg=k)
+
+
+def test_every_critic_of_an_ensemble_learns_the_shared_target_and_they_stay_distinct(tmp_path):
+    demos = record_demos(tmp_path / "demos", 10, seed=6)
+    set_deterministic(0)
+    q = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=16, channels=8, critics=3), 3, 16)
+    assert isinstance(q, QEnsemble) and len(q.members) == 3
+    before = [copy.deepcopy(m.state_dict()) for m in q.members]
+    first_layer = next(k for k, v in before[0].items() if k.startswith("heads.0.") and v.dim() == 2)
+    assert not torch.equal(before[0][first_layer], before[1][first_layer])  # each its own draw
+    # the TD term alone, with targets that hold still (target networks that barely move, no shifts)
+    cfg = LearnerConfig(
+        batch_size=16, conservative_weight=0.0, cql_weight=0.0, mc_bound=False, tau=1e-6, augment_pad=0
+    )
+    learner = Learner(q, cfg, CEMSampler(), seed=0)
+    replay = EpisodeReplay(10, (3, 16, 16), 6, seed=0)
+    replay.add_demos(demos, VIEWS)
+    batch = replay.sample(16)
+    b = learner.batch_to_tensors(batch)
+    target, _ = compute_targets(
+        learner.target1, learner.target2, learner.cem, b["next_obs"], b["reward"], b["discount"],
+        torch.Generator().manual_seed(0),
+    )  # fmt: skip
+
+    def member_errors() -> list[float]:
+        with torch.no_grad():
+            act = b["action"][:, None]
+            return [
+                float((torch.sigmoid(m.score(m.encode(b["obs"]), act)[:, 0]) - target).abs().mean())
+                for m in q.members
+            ]
+
+    start = member_errors()
+    for _ in range(120):
+        learner.update(batch)
+    end = member_errors()
+    assert all(e < 0.5 * s for e, s in zip(end, start)), (
+        start,
+        end,
+    )  # untrained, a member would keep its error
+    for old, member in zip(before, q.members):
+        assert not torch.equal(old[first_layer], member.state_dict()[first_layer])
+    a, c = (m.state_dict()[first_layer] for m in q.members[:2])
+    assert not torch.allclose(a, c, atol=1e-3)

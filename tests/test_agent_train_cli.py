@@ -369,3 +369,48 @@ def test_head_hidden_sets_the_heads_width_and_runs_before_it_keep_theirs():
     assert width(TrainConfig.from_dict(saved)) == 24
     with pytest.raises(UsageError, match="head_hidden must be at least 1"):
         TrainConfig(task="MVSynthetic-v0", head_hidden=0).validate()
+
+
+def test_critics_train_one_ensemble_that_loads_acts_and_resumes_only_as_it_was(tmp_path, capsys):
+    from mv_maniskill.agents.networks import QEnsemble
+    from mv_maniskill.agents.run import load_run
+    from mv_maniskill.cli.evaluate import main as evaluate
+
+    args = TINY + ["--output-dir", str(tmp_path), "--run-name", "e", "--eval-interval", "100000"]
+    assert main(args + ["--critics", "2", "--total-env-steps", "60"]) == 0
+    cfg, q, _, steps = load_run(tmp_path / "e")
+    assert cfg.critics == 2 and steps >= 60
+    assert isinstance(q, QEnsemble) and len(q.members) == 2
+    saved = ckpt(tmp_path / "e")["learner"]["q"]
+    for k, v in q.state_dict().items():
+        assert torch.equal(v, saved[k]), k
+    a, b = (m.state_dict()["heads.0.g.weight"] for m in q.members)
+    assert not torch.equal(a, b)  # two networks, not one stored twice
+    capsys.readouterr()
+    assert (
+        evaluate(
+            [
+                "--run",
+                str(tmp_path / "e"),
+                "--episodes",
+                "2",
+                "--subsets",
+                "shoulder+left+right",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    capsys.readouterr()
+
+    resume = TINY + ["--resume", str(tmp_path / "e"), "--total-env-steps", "80", "--eval-interval", "100000"]
+    assert main(resume + ["--critics", "3"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "critics (checkpoint 2, now 3)" in err
+    assert main(TINY + ["--critics", "0", "--output-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "critics must be at least 1" in err
+    with pytest.raises(UsageError, match="critics 2 trains an ensemble of whole Q-networks from scratch"):
+        TrainConfig(task="MVStackLarge-v1", critics=2, pretrain_updates=10, demo_dir=Path("x")).validate()
+    with pytest.raises(UsageError, match="a pretrained state read-out is one network's"):
+        ModelConfig(critics=2, state_readout=True).validate()

@@ -287,6 +287,11 @@ class TrainConfig:
             raise UsageError(
                 f"{self.encoder} needs a simulated task with a state observation, not {self.task}"
             )
+        if self.critics > 1 and self.pretrains:
+            raise UsageError(
+                f"--critics {self.critics} trains an ensemble of whole Q-networks from scratch; pretraining "
+                "is one network's encoder (train seeds and ensemble them with mv-eval --ensemble instead)"
+            )
         if self.demo_dir is not None:
             self.check_episodes("demo_dir", self.demo_dir)
         if self.more_demo_dirs and self.demo_dir is None:

@@ -24,7 +24,7 @@ from torch.profiler import record_function
 from mv_maniskill.agents.augment import random_shift
 from mv_maniskill.agents.cem import CEMSampler
 from mv_maniskill.agents.losses import q_loss
-from mv_maniskill.agents.networks import QNetwork, State, bf16_supported, obs_to_tensors
+from mv_maniskill.agents.networks import QEnsemble, QNetwork, State, bf16_supported, obs_to_tensors
 from mv_maniskill.agents.targets import compute_targets
 from mv_maniskill.interface import ACTION_DIM
 
@@ -129,6 +129,21 @@ PROFILE_PARTS = (PROFILE_TARGETS, PROFILE_PICK, PROFILE_SCORE, PROFILE_BACKWARD,
 double-Q), CEM's pick on the online network (for the CQL gap and ``conservative_policy``), the
 scoring of the data's, random and picked actions (the online encoder included), the backward pass,
 and gradient clipping, Adam and the target networks' updates."""
+
+
+def member_logits(q: QNetwork | QEnsemble, state: State | tuple[State, ...], actions: Tensor) -> Tensor:
+    """Logits (B, K, N) of actions (B, N, 6) for each of the K Q-networks of ``q`` (1 for a
+    :class:`QNetwork`, ``critics`` for a :class:`QEnsemble` trained as one)."""
+    if isinstance(q, QEnsemble):
+        return q.member_scores(state, actions)
+    return q.score(state, actions)[:, None]
+
+
+def _detached(state: State | tuple[State, ...]) -> State | tuple[State, ...]:
+    """``state`` with its embeddings cut from the graph (each member's, for an ensemble)."""
+    if isinstance(state, tuple) and not isinstance(state, State):
+        return tuple(_detached(s) for s in state)
+    return state._replace(embedding=state.embedding.detach())
 
 
 def set_deterministic(seed: int, deterministic: bool = True) -> None:
@@ -271,34 +286,38 @@ class Learner:
             actions = torch.cat([actions, rand], 1)
         uses_pick = c.conservative_policy or c.cql_weight > 0  # CEM's pick joins the scored actions
         if uses_pick:
-            frozen = state._replace(embedding=state.embedding.detach())
+            frozen = _detached(state)
             with torch.no_grad(), record_function(PROFILE_PICK):
                 picked, _ = self.cem.select(
                     lambda a: self.q.score(frozen, a), len(target), self.generator, self.device
                 )
             actions = torch.cat([actions, picked[:, None]], 1)
         with record_function(PROFILE_SCORE):
-            all_logits = self.q.score(state, actions)
-        logits = all_logits[:, 0]
-        loss = td_loss = q_loss(logits, target)
+            # (B, K, N): every member's logits, K = 1 for one Q-network; each member regresses the
+            # same targets
+            all_logits = member_logits(self.q, state, actions)
+        logits = all_logits[:, :, 0]
+        loss = td_loss = q_loss(logits, target[:, None].expand_as(logits))
         metrics: dict[str, float] = {}
         if c.conservative_weight > 0:
-            end = all_logits.shape[1] if c.conservative_policy else 1 + c.conservative_samples
-            cons = q_loss(all_logits[:, 1:end], torch.zeros_like(all_logits[:, 1:end]))
+            end = all_logits.shape[2] if c.conservative_policy else 1 + c.conservative_samples
+            cons = q_loss(all_logits[:, :, 1:end], torch.zeros_like(all_logits[:, :, 1:end]))
             loss = td_loss + c.conservative_weight * cons
             metrics["losses/conservative"] = float(cons.detach())
             metrics["q/random_action_mean"] = float(
-                torch.sigmoid(all_logits[:, 1 : 1 + c.conservative_samples].detach()).mean()
+                torch.sigmoid(all_logits[:, :, 1 : 1 + c.conservative_samples].detach()).mean()
             )
         if uses_pick:
-            metrics["q/policy_action_mean"] = float(torch.sigmoid(all_logits[:, -1].detach()).mean())
+            metrics["q/policy_action_mean"] = float(torch.sigmoid(all_logits[:, :, -1].detach()).mean())
         if c.cql_weight > 0:
-            gap = (torch.sigmoid(all_logits[:, -1]) - torch.sigmoid(logits)).mean()
+            gap = (torch.sigmoid(all_logits[:, :, -1]) - torch.sigmoid(logits)).mean()
             loss = loss + c.cql_weight * gap
             metrics["losses/cql_gap"] = float(gap.detach())
         self.optimizer.zero_grad(set_to_none=True)
         with record_function(PROFILE_BACKWARD):
-            loss.backward()
+            # the sum over members of each one's loss: every member gets the gradient it would alone
+            # (the metrics are the means)
+            (loss * all_logits.shape[1]).backward()
         with record_function(PROFILE_STEP):
             grad_norm = torch.nn.utils.clip_grad_norm_(
                 self.q.parameters(), c.grad_clip if c.grad_clip > 0 else float("inf")

@@ -11,6 +11,7 @@ so they are arguments rather than settings of the model. It is ``mv-train``'s ``
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from mv_maniskill.agents.encoders import (
@@ -22,7 +23,15 @@ from mv_maniskill.agents.encoders import (
     encoder_class,
     make_encoder,
 )
-from mv_maniskill.agents.networks import ACTION_FEATURES, CHANNELS, EMBED_DIM, MERGES, TOWERS, QNetwork
+from mv_maniskill.agents.networks import (
+    ACTION_FEATURES,
+    CHANNELS,
+    EMBED_DIM,
+    MERGES,
+    TOWERS,
+    QEnsemble,
+    QNetwork,
+)
 from mv_maniskill.cli.common import UsageError
 
 
@@ -68,6 +77,12 @@ class ModelConfig:
     view_mlp (an MLP on every view's own embedding and the view mask, a non-linear triangulation),
     or per_view (mv_qagg's and only its: each view's own MLP estimates the state from that view alone,
     for that view's own Q-network)."""
+    critics: int = 1
+    """Q-networks trained together as one ensemble (a critic ensemble, as RLPD's and REDQ's): each
+    its own initial weights, all of them on the same batches toward one TD target, the maximum over
+    actions of the ensemble's mean value (the mean of the members' probabilities, as acting reads
+    it), and CQL's gap term at the ensemble's pick. 1: one Q-network, QT-Opt's. An update costs
+    about ``critics`` times one network's."""
 
     def validate(self) -> None:
         """``UsageError`` naming the first bad setting and what is valid."""
@@ -107,6 +122,15 @@ class ModelConfig:
         for name in ("embed_dim", "channels"):
             if getattr(self, name) < 1:
                 raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.critics < 1:
+            raise UsageError(
+                f"critics must be at least 1 (Q-networks trained as one ensemble), got {self.critics}"
+            )
+        if self.critics > 1 and self.state_readout:
+            raise UsageError(
+                f"--critics {self.critics} trains an ensemble of whole Q-networks; a pretrained state "
+                "read-out is one network's (drop --state-readout, or train seeds and ensemble them with mv-eval --ensemble)"
+            )
         if self.head_hidden is not None and self.head_hidden < 1:
             raise UsageError(f"head_hidden must be at least 1 (or unset: embed_dim), got {self.head_hidden}")
 
@@ -126,8 +150,8 @@ def build_qnetwork(
     resolution: int,
     state_dim: int | None = None,
     candidate_half: float | None = None,
-) -> QNetwork:
-    """The Q-network ``model`` describes, for ``num_views`` views of ``resolution`` pixels.
+) -> QNetwork | QEnsemble:
+    """The Q-network ``model`` describes (a :class:`QEnsemble` of ``critics`` of them when above 1), for ``num_views`` views of ``resolution`` pixels.
     ``state_dim``: the size of ``state_mlp``'s state observation, or with ``state_readout`` the size
     of the state its image encoder is read through; ``candidate_half``: the task's block half size
     (the ``*_sorted`` state encoders). ``UsageError`` for a bad ``model``."""
@@ -158,10 +182,17 @@ def build_qnetwork(
             dropout_all_views=m.dropout_all_views,
             candidate_half=candidate_half,
         )
-    return QNetwork(
+    net = QNetwork(
         enc,
         hidden=m.head_hidden or m.embed_dim,
         layer_norm=m.layer_norm,
         merge=m.head_merge,
         action_features=m.action_features,
     )
+    if m.critics == 1:
+        return net
+    one = dataclasses.replace(m, critics=1)  # each member drawn afresh from the global RNG
+    others = [
+        build_qnetwork(one, num_views, resolution, state_dim, candidate_half) for _ in range(m.critics - 1)
+    ]
+    return QEnsemble([net, *others])

@@ -414,10 +414,12 @@ def obs_to_tensors(
 
 
 class QEnsemble(nn.Module):
-    """Several trained Q-networks acting as one: the Q-value of an action is the mean of the members'
+    """Several Q-networks acting as one: the Q-value of an action is the mean of the members'
     probabilities (each member encodes the observation with its own encoder). An ensemble of
     independently trained Q-functions averages out the errors of any one of them, the variance
-    between training seeds among them; it has the :class:`QNetwork` interface the policies use."""
+    between training seeds among them; it has the :class:`QNetwork` interface the policies use.
+    Trained as one (``ModelConfig.critics``), its members learn from the same batches toward the
+    targets of the ensemble's own mean value (:class:`mv_maniskill.agents.learner.Learner`)."""
 
     def __init__(self, members: list[QNetwork]):
         super().__init__()
@@ -431,12 +433,33 @@ class QEnsemble(nn.Module):
     def uses_depth(self) -> bool:
         return self.members[0].uses_depth
 
+    @property
+    def num_views(self) -> int:
+        return self.members[0].num_views
+
+    @property
+    def privileged(self) -> bool:
+        return self.members[0].privileged
+
+    @property
+    def tower_precision(self) -> str:
+        return self.members[0].tower_precision
+
+    @tower_precision.setter
+    def tower_precision(self, precision: str) -> None:
+        for m in self.members:
+            m.tower_precision = precision
+
     def encode(self, obs: Mapping[str, Tensor], view_mask: Tensor | None = None) -> tuple[State, ...]:
         return tuple(m.encode(obs, view_mask) for m in self.members)
 
+    def member_scores(self, state: tuple[State, ...], actions: Tensor) -> Tensor:
+        """Every member's logits (B, K, N) of actions (B, N, 6), K the members."""
+        return torch.stack([m.score(s, actions) for m, s in zip(self.members, state)], 1)
+
     def score(self, state: tuple[State, ...], actions: Tensor) -> Tensor:
         """Logits (B, N): the logit of the members' mean probability."""
-        logits = torch.stack([m.score(s, actions) for m, s in zip(self.members, state)], 1)
+        logits = self.member_scores(state, actions)
         return mean_probability_logit(
             logits, torch.ones(logits.shape[:2], dtype=torch.bool, device=logits.device)
         )

@@ -549,10 +549,12 @@ class RunFolder:
         cfg = TrainConfig.from_dict(c)
         weights = ckpt["learner"]["q"]
         state_dim = None  # the state a read-out estimates, or state_mlp's input
-        if "encoder.readout.mean" in weights:
-            state_dim = int(weights["encoder.readout.mean"].shape[0])
-        elif "encoder.mlp.0.weight" in weights:
-            state_dim = encoder_class(cfg.encoder).state_dim_of(int(weights["encoder.mlp.0.weight"].shape[1]))
+        first = "members.0." if cfg.critics > 1 else ""  # an ensemble trained as one: its first member
+        if first + "encoder.readout.mean" in weights:
+            state_dim = int(weights[first + "encoder.readout.mean"].shape[0])
+        elif first + "encoder.mlp.0.weight" in weights:
+            width = int(weights[first + "encoder.mlp.0.weight"].shape[1])
+            state_dim = encoder_class(cfg.encoder).state_dim_of(width)
         qnet = cfg.build_qnetwork(state_dim)
         try:
             qnet.load_state_dict(weights)
