@@ -312,6 +312,26 @@ def test_an_ensemble_scores_the_mean_probability_of_its_members():
         QEnsemble([])
 
 
+def test_a_pessimistic_ensemble_of_two_scores_the_lower_of_its_members_an_optimistic_one_the_higher():
+    # two members: mean - 1 x std (std over the two, |pa - pb| / 2) is min(pa, pb) by hand;
+    # half that pessimism is halfway between the mean and the lower one
+    torch.manual_seed(1)
+    a = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=16, channels=8), 3, RES).eval()
+    b = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=16, channels=8), 3, RES).eval()
+    obs, act = obs_batch(5, 3, False), torch.rand(5, 4, 6)
+    with torch.no_grad():
+        pa, pb = torch.sigmoid(a(obs, act)), torch.sigmoid(b(obs, act))
+        assert (pa - pb).abs().max() > 0.01
+        low = torch.sigmoid(QEnsemble([a, b], pessimism=1.0)(obs, act))
+        torch.testing.assert_close(low, torch.minimum(pa, pb), rtol=0, atol=1e-5)
+        half = torch.sigmoid(QEnsemble([a, b], pessimism=0.5)(obs, act))
+        torch.testing.assert_close(half, ((pa + pb) / 2 + torch.minimum(pa, pb)) / 2, rtol=0, atol=1e-5)
+        high = torch.sigmoid(QEnsemble([a, b], pessimism=-1.0)(obs, act))  # optimism: the higher one
+        torch.testing.assert_close(high, torch.maximum(pa, pb), rtol=0, atol=1e-5)
+    with pytest.raises(ValueError, match="pessimism is a finite number, got nan"):
+        QEnsemble([a, b], pessimism=float("nan"))
+
+
 def test_fine_state_features_are_the_tool_offsets_at_millimetre_scale_from_the_real_env():
     from mv_maniskill.agents.encoders import FINE_SCALES, StateMLPFineEncoder
     from mv_maniskill.envs import make_env

@@ -211,6 +211,19 @@ def test_an_ensemble_of_runs_is_evaluated_as_one_agent(run_dir, tmp_path, capsys
         == 2
     )
     assert "already an ensemble" in capsys.readouterr().err
+    # acting on a lower confidence bound is an ensemble's, and a cell of its own
+    assert main([*args, "--pessimism", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--pessimism weighs the disagreement of an ensemble's members" in err
+    assert main(["--run", str(out), "--episodes", "2", "--subsets", "left", "--pessimism", "nan"]) == 2
+    assert "pessimism must be a finite number, got nan" in capsys.readouterr().err
+    assert (
+        main(["--run", str(out), "--episodes", "2", "--subsets", "left", "--pessimism", "1", "--no-progress"])
+        == 0
+    )
+    assert "reusing" not in capsys.readouterr().out
+    rows = list(csv.DictReader((out / "eval_subsets.csv").open()))
+    assert sorted(r["pessimism"] for r in rows) == ["0.0", "1.0"]
 
 
 def test_eval_of_a_hand_built_q_gives_the_successes_known_in_advance(tmp_path):

@@ -421,13 +421,19 @@ class QEnsemble(nn.Module):
     Trained as one (``ModelConfig.critics``), its members learn from the same batches toward the
     targets of the ensemble's own mean value (:class:`mv_maniskill.agents.learner.Learner`)."""
 
-    def __init__(self, members: list[QNetwork]):
+    def __init__(self, members: list[QNetwork], pessimism: float = 0.0):
         super().__init__()
         if not members:
             raise ValueError("an ensemble needs at least one Q-network")
         if len({m.uses_depth for m in members}) > 1:
             raise ValueError("the members of an ensemble must all read depth or all not")
+        if not math.isfinite(pessimism):
+            raise ValueError(f"an ensemble's pessimism is a finite number, got {pessimism}")
         self.members = nn.ModuleList(members)
+        self.pessimism = pessimism
+        """0: an action's value is the members' mean probability; otherwise that mean less
+        ``pessimism`` times their standard deviation (above 0 a lower confidence bound: the ensemble
+        prefers the actions its members agree on; below 0 an upper one, optimism)."""
 
     @property
     def uses_depth(self) -> bool:
@@ -458,11 +464,16 @@ class QEnsemble(nn.Module):
         return torch.stack([m.score(s, actions) for m, s in zip(self.members, state)], 1)
 
     def score(self, state: tuple[State, ...], actions: Tensor) -> Tensor:
-        """Logits (B, N): the logit of the members' mean probability."""
+        """Logits (B, N): the logit of the members' mean probability (less ``pessimism`` times
+        their standard deviation, clamped to (1e-6, 1 - 1e-6), when it is not 0)."""
         logits = self.member_scores(state, actions)
-        return mean_probability_logit(
-            logits, torch.ones(logits.shape[:2], dtype=torch.bool, device=logits.device)
-        )
+        if self.pessimism == 0:
+            return mean_probability_logit(
+                logits, torch.ones(logits.shape[:2], dtype=torch.bool, device=logits.device)
+            )
+        p = torch.sigmoid(logits)
+        bound = p.mean(1) - self.pessimism * p.std(1, correction=0)
+        return torch.logit(bound.clamp(1e-6, 1 - 1e-6))
 
     def forward(self, obs: Mapping[str, Tensor], actions: Tensor, view_mask: Tensor | None = None) -> Tensor:
         single = actions.dim() == 2

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import math
 import shutil
 import time
 from dataclasses import dataclass
@@ -29,6 +30,7 @@ import torch
 import tyro
 from tqdm import tqdm
 
+from mv_maniskill.agents.networks import QEnsemble
 from mv_maniskill.agents.run import load_agent, run_folder, write_ensemble
 from mv_maniskill.data import LOCK_FILE, FolderLock
 from mv_maniskill.interface import EVAL_SEED
@@ -76,6 +78,11 @@ class EvalConfig:
     value is the mean of the members' Q-value probabilities (same task and views required; needs
     --out, and the cells are keyed on every member's checkpoint). OUT then stands for the ensemble
     (ensemble.json lists the members): --run OUT, mv-drift OUT and mv-table OUT read it as one agent."""
+    pessimism: float = 0.0
+    """An ensemble's pessimism when acting: an action's value is the members' mean Q-value
+    probability less this many times their standard deviation (a lower confidence bound, so the
+    ensemble prefers actions its members agree on; below 0 an upper one); 0: the mean. Needs an ensemble (--ensemble, an
+    ensemble folder, or a run trained with --critics)."""
     video_scale: int = 4
     """Upscaling of the rendered views in the videos (nearest neighbour)."""
     progress: bool = True
@@ -132,7 +139,7 @@ def acting_cem(tcfg, samples: int | None = None, iterations: int | None = None, 
     )
 
 
-LEGACY_ROW_SETTINGS = {"cem_min_std": "0.05"}
+LEGACY_ROW_SETTINGS = {"cem_min_std": "0.05", "pessimism": "0.0"}
 """What rows written before a setting was a column were evaluated with."""
 
 
@@ -181,7 +188,16 @@ def run(cfg: EvalConfig) -> list[dict]:
         raise ValueError(
             f"--out {cfg.out} is a member of the ensemble; give the ensemble a folder of its own"
         )
+    if not math.isfinite(cfg.pessimism):
+        raise ValueError(f"pessimism must be a finite number, got {cfg.pessimism}")
     tcfg, qnet, _, env_steps, members = load_agent(cfg.run, cfg.ensemble)
+    if cfg.pessimism != 0:
+        if not isinstance(qnet, QEnsemble):
+            raise ValueError(
+                f"--pessimism weighs the disagreement of an ensemble's members; {cfg.run} is one "
+                "Q-network (add --ensemble RUN ..., or give an ensemble folder)"
+            )
+        qnet.pessimism = cfg.pessimism
     out = Path(cfg.out or (cfg.run if cfg.run.is_dir() else cfg.run.parent))
     created = not out.exists()
     lock = FolderLock(out)  # one writer of the evaluation's files
@@ -226,6 +242,7 @@ def _run(cfg: EvalConfig, out: Path, tcfg, qnet, env_steps: int, members: list[P
         cem_samples=str(cem.config.num_samples),
         cem_iterations=str(cem.config.iterations),
         cem_min_std=str(cem.config.min_std),
+        pessimism=str(float(cfg.pessimism)),
         camera_noise="" if cfg.camera_noise is None else str(cfg.camera_noise),
         bin_noise="" if cfg.bin_noise is None else str(cfg.bin_noise),
     )
@@ -306,6 +323,7 @@ def _run(cfg: EvalConfig, out: Path, tcfg, qnet, env_steps: int, members: list[P
                     cem_samples=cem.config.num_samples,
                     cem_iterations=cem.config.iterations,
                     cem_min_std=cem.config.min_std,
+                    pessimism=float(cfg.pessimism),
                     seed=cfg.seed,
                     checkpoint=digest,
                     backend=cfg.backend,
