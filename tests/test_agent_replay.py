@@ -54,6 +54,25 @@ def test_sampling_never_crosses_episode_boundaries(tmp_path):
     np.testing.assert_array_equal(b["next_action"][final], 0)
 
 
+def test_a_bootstrap_of_the_demonstrations_draws_as_many_with_replacement_by_the_seed(tmp_path):
+    demos = EpisodeDir(tmp_path / "demos", {"cameras": ["shoulder", "left", "right"]})
+    for i in range(20):
+        demos.write(i, episode(2, tag=i))
+
+    def loaded(bootstrap) -> list[int]:
+        replay = EpisodeReplay(capacity=2, frame_shape=(3, 4, 4), max_episode_steps=10, seed=0)
+        assert replay.add_demos(demos, ["shoulder", "left", "right"], bootstrap) == 20
+        assert len(replay) == 20 * 2
+        return [int(e["rgb"][0, 0, 0, 0, 0]) // 10 for e in replay.demos]  # each episode's tag
+
+    assert loaded(None) == list(range(20))  # without: every episode once
+    a, b, c = (loaded(np.random.default_rng([s, 11])) for s in (0, 0, 1))
+    assert a == b and a != c  # the draw is the seed's
+    # with replacement: of 20 draws from 20, the expected number of distinct ones is 20 (1 - (19/20)^20) = 12.8
+    for draw in (a, c):
+        assert draw == sorted(draw) and 8 <= len(set(draw)) < 20
+
+
 def test_restore_online_rebuilds_ring_and_sampling(tmp_path):
     folder = EpisodeDir(tmp_path / "episodes", {"cameras": ["shoulder", "left", "right"]})
     a = EpisodeReplay(capacity=3, frame_shape=(3, 4, 4), max_episode_steps=10, seed=7)
@@ -82,3 +101,31 @@ def test_memory_check_and_shape_errors():
         replay.add(episode(2, 0))
     with pytest.raises(ValueError, match="empty"):
         replay.sample(1)
+
+
+def test_a_run_with_demo_bootstrap_holds_its_seed_s_draw_of_the_demonstrations(tmp_path):
+    from mv_maniskill import recipes
+    from mv_maniskill.agents.trainer import BOOTSTRAP_STREAM, Trainer
+    from mv_maniskill.synthetic import record_demos
+
+    folder = record_demos(tmp_path / "demos", 8, seed=1)
+    base = dict(encoder="mv_dropout", progress=False, tensorboard=False, output_dir=tmp_path)
+
+    def held(seed: int, bootstrap: bool) -> list[int]:
+        cfg = recipes.build(
+            "synthetic-tiny", **base, demo_dir=tmp_path / "demos", seed=seed, demo_bootstrap=bootstrap,
+            run_name=f"s{seed}_{bootstrap}", total_env_steps=40,
+        )  # fmt: skip
+        trainer = Trainer(cfg)
+        try:
+            eps = [folder.read(i)["action"] for i in folder.indices()]
+            return [
+                next(i for i, a in enumerate(eps) if np.array_equal(a, d["action"]))
+                for d in trainer.replay.demos
+            ]
+        finally:
+            trainer.close()
+
+    assert held(0, False) == list(range(8))
+    want = sorted(np.random.default_rng([3, BOOTSTRAP_STREAM]).choice(8, size=8, replace=True).tolist())
+    assert held(3, True) == want and len(set(want)) < 8

@@ -48,6 +48,10 @@ class ReplayConfig:
     gamma: float = interface.DEFAULT_GAMMA
     """Discount factor of the returns the replay computes for every stored step (the n-step rewards,
     their bootstrap discounts and the Monte-Carlo bound the learner's targets read)."""
+    demo_bootstrap: bool = False
+    """Load a bootstrap sample of each demonstration folder instead of the folder: as many episodes,
+    drawn with replacement by the run's seed (bagging: training seeds then see different data as
+    well as different initial weights and batches)."""
 
     def validate(self) -> None:
         """``UsageError`` naming the first bad setting and what is valid."""
@@ -217,16 +221,25 @@ class EpisodeReplay:
         self._estimate(out)
         return out
 
-    def add_demos(self, folder: EpisodeDir, views: Sequence[str]) -> int:
-        """Load every episode of ``folder`` (reduced to ``views``) into the demonstration seed."""
+    def add_demos(
+        self, folder: EpisodeDir, views: Sequence[str], bootstrap: np.random.Generator | None = None
+    ) -> int:
+        """Load every episode of ``folder`` (reduced to ``views``) into the demonstration seed; with
+        ``bootstrap``, as many episodes drawn from it with replacement (an episode drawn twice is
+        stored once and sampled twice as often). Returns the number of episodes added."""
         cameras = folder.meta.get("cameras", list(interface.CAMERAS))
         idx = folder.indices()
+        if bootstrap is not None and idx:
+            idx = sorted(int(i) for i in bootstrap.choice(idx, size=len(idx), replace=True))
         check_memory(
-            (len(idx) + self.capacity) * self.episode_bytes(),
+            (len(set(idx)) + self.capacity) * self.episode_bytes(),
             f"{len(idx)} demonstrations plus {self.capacity} online episodes",
         )
+        prepared: dict[int, dict[str, np.ndarray]] = {}
         for i in idx:
-            self.demos.append(self._prepare(select_episode_views(folder.read(i), cameras, views)))
+            if i not in prepared:
+                prepared[i] = self._prepare(select_episode_views(folder.read(i), cameras, views))
+            self.demos.append(prepared[i])
         self._cum = None
         return len(idx)
 

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import torch
 from tqdm import tqdm
 
@@ -48,6 +49,9 @@ from mv_maniskill.synthetic import ENV_ID as SYNTHETIC_TASK
 from mv_maniskill.synthetic import record_demos
 
 __all__ = ["TrainConfig", "Trainer"]
+
+BOOTSTRAP_STREAM = 11
+"""The stream, beside the run's seed, of ``demo_bootstrap``'s draw of the demonstrations."""
 
 
 # -- training --------------------------------------------------------------------------------------
@@ -230,12 +234,14 @@ class Trainer:
 
     def load_demos(self) -> None:
         cfg = self.cfg
+        # the bootstrap draw is the run's seed's alone, on a stream of its own (and the same on resume)
+        bootstrap = np.random.default_rng([cfg.seed, BOOTSTRAP_STREAM]) if cfg.replay.demo_bootstrap else None
         if cfg.demo_dir is not None:
             for name, path in [("demo_dir", cfg.demo_dir)] + [
                 ("more_demo_dirs", p) for p in cfg.more_demo_dirs
             ]:
                 try:
-                    self.replay.add_demos(EpisodeDir(path), cfg.views)
+                    self.replay.add_demos(EpisodeDir(path), cfg.views, bootstrap)
                 except (FileNotFoundError, ValueError) as e:
                     raise UsageError(f"{name}: {e}") from None
         elif cfg.task == SYNTHETIC_TASK and cfg.synthetic_demos > 0:
