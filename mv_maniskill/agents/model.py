@@ -81,8 +81,8 @@ class ModelConfig:
     """Q-networks trained together as one ensemble (a critic ensemble, as RLPD's and REDQ's): each
     its own initial weights, all of them on the same batches toward one TD target, the maximum over
     actions of the ensemble's mean value (the mean of the members' probabilities, as acting reads
-    it), and CQL's gap term at the ensemble's pick. 1: one Q-network, QT-Opt's. An update costs
-    about ``critics`` times one network's."""
+    it), and CQL's gap term at the ensemble's pick. 1: one Q-network, QT-Opt's. Every member is
+    scored in every update (five: about three times one network's time on Insertion from state)."""
 
     def validate(self) -> None:
         """``UsageError`` naming the first bad setting and what is valid."""
