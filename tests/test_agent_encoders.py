@@ -289,11 +289,17 @@ def test_qagg_readout_estimates_the_state_from_each_view_alone_and_averages_the_
         )
 
 
-def test_an_ensemble_scores_the_mean_probability_of_its_members():
-    torch.manual_seed(0)
+def two_members(seed: int):
+    """Two ``mv_towers`` Q-networks drawn after ``torch.manual_seed(seed)``, and a batch of 5
+    observations with 4 actions each."""
+    torch.manual_seed(seed)
     a = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=16, channels=8), 3, RES).eval()
     b = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=16, channels=8), 3, RES).eval()
-    obs, act = obs_batch(5, 3, False), torch.rand(5, 4, 6)
+    return a, b, obs_batch(5, 3, False), torch.rand(5, 4, 6)
+
+
+def test_an_ensemble_scores_the_mean_probability_of_its_members():
+    a, b, obs, act = two_members(seed=0)
     with torch.no_grad():
         pa, pb = torch.sigmoid(a(obs, act)), torch.sigmoid(b(obs, act))
         both = torch.sigmoid(QEnsemble([a, b])(obs, act))
@@ -315,10 +321,7 @@ def test_an_ensemble_scores_the_mean_probability_of_its_members():
 def test_a_pessimistic_ensemble_of_two_scores_the_lower_of_its_members_an_optimistic_one_the_higher():
     # two members: mean - 1 x std (std over the two, |pa - pb| / 2) is min(pa, pb) by hand;
     # half that pessimism is halfway between the mean and the lower one
-    torch.manual_seed(1)
-    a = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=16, channels=8), 3, RES).eval()
-    b = build_qnetwork(ModelConfig(encoder="mv_towers", embed_dim=16, channels=8), 3, RES).eval()
-    obs, act = obs_batch(5, 3, False), torch.rand(5, 4, 6)
+    a, b, obs, act = two_members(seed=1)
     with torch.no_grad():
         pa, pb = torch.sigmoid(a(obs, act)), torch.sigmoid(b(obs, act))
         assert (pa - pb).abs().max() > 0.01

@@ -24,7 +24,7 @@ from torch.profiler import record_function
 from mv_maniskill.agents.augment import random_shift
 from mv_maniskill.agents.cem import CEMSampler
 from mv_maniskill.agents.losses import q_loss
-from mv_maniskill.agents.networks import QEnsemble, QNetwork, State, bf16_supported, obs_to_tensors
+from mv_maniskill.agents.networks import QNetwork, State, bf16_supported, obs_to_tensors
 from mv_maniskill.agents.targets import compute_targets
 from mv_maniskill.interface import ACTION_DIM
 
@@ -129,14 +129,6 @@ PROFILE_PARTS = (PROFILE_TARGETS, PROFILE_PICK, PROFILE_SCORE, PROFILE_BACKWARD,
 double-Q), CEM's pick on the online network (for the CQL gap and ``conservative_policy``), the
 scoring of the data's, random and picked actions (the online encoder included), the backward pass,
 and gradient clipping, Adam and the target networks' updates."""
-
-
-def member_logits(q: QNetwork | QEnsemble, state: State | tuple[State, ...], actions: Tensor) -> Tensor:
-    """Logits (B, K, N) of actions (B, N, 6) for each of the K Q-networks of ``q`` (1 for a
-    :class:`QNetwork`, ``critics`` for a :class:`QEnsemble` trained as one)."""
-    if isinstance(q, QEnsemble):
-        return q.member_scores(state, actions)
-    return q.score(state, actions)[:, None]
 
 
 def _detached(state: State | tuple[State, ...]) -> State | tuple[State, ...]:
@@ -293,9 +285,9 @@ class Learner:
                 )
             actions = torch.cat([actions, picked[:, None]], 1)
         with record_function(PROFILE_SCORE):
-            # (B, K, N): every member's logits, K = 1 for one Q-network; each member regresses the
-            # same targets
-            all_logits = member_logits(self.q, state, actions)
+            # (B, K, N): every member's logits, K = 1 for one Q-network, ``critics`` for a
+            # QEnsemble trained as one; each member regresses the same targets
+            all_logits = self.q.member_scores(state, actions)
         logits = all_logits[:, :, 0]
         loss = td_loss = q_loss(logits, target[:, None].expand_as(logits))
         metrics: dict[str, float] = {}

@@ -391,6 +391,10 @@ class QNetwork(nn.Module):
         )
         return mean_probability_logit(logits, state.weight)
 
+    def member_scores(self, state: State, actions: Tensor) -> Tensor:
+        """Logits (B, 1, N): :meth:`score` as the one member of itself (as :meth:`QEnsemble.member_scores`)."""
+        return self.score(state, actions)[:, None]
+
     def forward(self, obs: Mapping[str, Tensor], actions: Tensor, view_mask: Tensor | None = None) -> Tensor:
         """Logits of ``actions`` (B, 6) -> (B,), or (B, N, 6) -> (B, N)."""
         single = actions.dim() == 2
