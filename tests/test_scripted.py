@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -97,6 +99,41 @@ def test_demo_error_rates_follow_the_config():
     lo, hi = cfg.miss_grasp_height
     missed = p.pick_err[p.pick_err[:, 2] > 0, 2]
     assert missed.min() >= lo and missed.max() <= hi
+
+
+def test_a_rejudged_place_error_is_drawn_after_the_others():
+    """The second place error is drawn last, at its configured rate and with the first one's std, so the
+    errors drawn before it (and with probability 0 every draw) are those of the same seed without it."""
+    plain, again = DemoPolicy(4000, seed=0), DemoPolicy(4000, DemoConfig(place_rejudge_prob=0.5), seed=0)
+    plain.reset()
+    again.reset()
+    for name in ("pick_err", "place_err", "drop_at"):
+        assert np.array_equal(getattr(plain, name), getattr(again, name)), name
+    assert np.isnan(plain.rejudged_err).all()
+    drawn = ~np.isnan(again.rejudged_err[:, 0])
+    assert np.isnan(again.rejudged_err[~drawn]).all()
+    assert drawn.mean() == pytest.approx(0.5, abs=0.05)
+    assert np.std(again.rejudged_err[drawn]) == pytest.approx(DemoConfig().place_xy_std, rel=0.05)
+    with pytest.raises(ValueError, match="place_rejudge_prob must be in"):
+        DemoPolicy(1, DemoConfig(place_rejudge_prob=1.5))
+
+
+@pytest.mark.parametrize("first, second, seated", [(0.012, 0.0, True), (0.0, 0.012, False)])
+def test_the_rejudged_error_is_the_one_the_block_is_placed_with(first, second, seated):
+    """Insertion's seat allows 6.5 mm off the slot centre: a block carried over the slot 12 mm off in x and
+    then judged again to 0 mm is seated, and one carried over it exactly and then judged 12 mm off is not."""
+    env = gym.make("MVInsertion-v1", obs_mode="state")
+    demo = make_policy("MVInsertion-v1", "demo", noise=replace(ZERO_NOISE, place_rejudge_prob=1.0), seed=0)
+    env.reset(seed=3)
+    demo.reset(seed=3)
+    demo.place_err[0, :2] = (first, 0.0)
+    demo.rejudged_err[0] = (second, 0.0)
+    for _ in range(gym.spec("MVInsertion-v1").max_episode_steps):
+        _, _, term, trunc, info = env.step(demo.act(env)[0])
+        if term or trunc:
+            break
+    env.close()
+    assert term and bool(info["block_seated"]) is seated and bool(info["success"]) is seated
 
 
 def test_demo_policy_is_a_modest_demonstrator_on_insertion():

@@ -202,6 +202,13 @@ class DemoConfig:
     action_noise: float = 0.05
     """Std of Gaussian noise added to each displacement action (in action units; 1 = ``max_step``),
     scaled down with the move near a waypoint (by ``max(|move|, 0.1)``) so that waypoints stay reachable."""
+    place_rejudge_prob: float = 0.0
+    """Chance per episode that the demonstrator judges the target again as it starts to descend onto it:
+    a fresh place error (x and y, the same std) replaces the first one, so the episode moves the held
+    object sideways over the target by the difference. The error it places with has the same
+    distribution either way, so the demonstrator succeeds as often; its data then hold corrections over
+    the target (DART's point: a learner sees recoveries only where the demonstrator makes them). 0 draws
+    nothing, so earlier seeds give the same episodes."""
 
     def check(self) -> None:
         """Raise ``ValueError`` (one line) for settings that make no sense; :class:`DemoPolicy` calls it."""
@@ -209,8 +216,10 @@ class DemoConfig:
             v = getattr(self, name)
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        if not 0.0 <= self.drop_prob <= 1.0:
-            raise ValueError(f"drop_prob must be in [0, 1], got {self.drop_prob!r}")
+        for name in ("drop_prob", "place_rejudge_prob"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {v!r}")
         for name in ("miss_grasp", "early_release"):
             p = getattr(self, f"{name}_prob")
             if not 0.0 <= p <= 1.0:
@@ -237,6 +246,8 @@ class DemoPolicy(PickPlaceOracle):
         self.rng = np.random.default_rng(seed)
         self.pick_err = np.zeros((num_envs, 3))
         self.place_err = np.zeros((num_envs, 3))
+        self.rejudged_err = np.full((num_envs, 2), np.nan)
+        """The place error (x, y) from the descent on, NaN where the episode keeps its first one."""
         self.drop_at = np.full(num_envs, np.inf)
         self.carry_from = np.zeros((num_envs, 2))
 
@@ -256,12 +267,20 @@ class DemoPolicy(PickPlaceOracle):
         self.place_err[mask, 2] = np.where(early, self.rng.uniform(*nz.early_release_height, b), 0.0)
         drop = self.rng.random(b) < nz.drop_prob
         self.drop_at[mask] = np.where(drop, self.rng.uniform(0.0, 1.0, b), np.inf)
+        self.rejudged_err[mask] = np.nan
+        if nz.place_rejudge_prob > 0:  # drawn last and only then, so the draws above keep their values
+            again = self.rng.random(b) < nz.place_rejudge_prob
+            err = self.rng.normal(0.0, 1.0, (b, 2)) * nz.place_xy_std
+            self.rejudged_err[mask] = np.where(again[:, None], err, np.nan)
 
     def _targets(self, env, tcp: np.ndarray) -> None:
         super()._targets(env, tcp)
         approaching = self.phase <= DESCEND_PICK  # the oracle re-read these pick targets just now
         self.pick[approaching] += self.pick_err[approaching]
-        self.place += self.place_err
+        err = self.place_err.copy()
+        again = (self.phase >= DESCEND_PLACE) & ~np.isnan(self.rejudged_err[:, 0])
+        err[again, :2] = self.rejudged_err[again]
+        self.place += err
 
     def act(self, env) -> np.ndarray:
         a = super().act(env)
