@@ -11,7 +11,14 @@ import pytest
 import mv_maniskill  # noqa: F401  (registers the tasks)
 from mv_maniskill import TASKS
 from mv_maniskill import interface as itf
-from mv_maniskill.scripted import DemoConfig, DemoPolicy, PickPlaceOracle, make_policy, run_episode
+from mv_maniskill.scripted import (
+    DemoConfig,
+    DemoPolicy,
+    PickPlaceOracle,
+    make_policy,
+    policy_settings,
+    run_episode,
+)
 
 ZERO_NOISE = DemoConfig(
     place_xy_std=0.0,
@@ -116,6 +123,21 @@ def test_a_rejudged_place_error_is_drawn_after_the_others():
     assert np.std(again.rejudged_err[drawn]) == pytest.approx(DemoConfig().place_xy_std, rel=0.05)
     with pytest.raises(ValueError, match="place_rejudge_prob must be in"):
         DemoPolicy(1, DemoConfig(place_rejudge_prob=1.5))
+
+
+def test_folder_metadata_names_a_rejudged_error_only_when_there_is_one(tmp_path):
+    """A folder recorded before the setting existed names no place_rejudge_prob: at 0 the metadata is
+    what it was, so such a folder resumes; at 1.0 it is named, and the two clash."""
+    from mv_maniskill.data import EpisodeDir
+
+    plain = policy_settings(DemoPolicy(1))
+    assert "place_rejudge_prob" not in plain["noise"] and plain["noise"]["place_xy_std"] == 0.004
+    again = policy_settings(DemoPolicy(1, DemoConfig(place_rejudge_prob=1.0)))
+    assert again["noise"] == {**plain["noise"], "place_rejudge_prob": 1.0}
+    EpisodeDir(tmp_path, {"policy": plain})
+    EpisodeDir(tmp_path, {"policy": policy_settings(DemoPolicy(1))})  # resumes
+    with pytest.raises(ValueError, match="another configuration"):
+        EpisodeDir(tmp_path, {"policy": again})
 
 
 @pytest.mark.parametrize("first, second, seated", [(0.012, 0.0, True), (0.0, 0.012, False)])

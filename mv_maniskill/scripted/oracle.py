@@ -306,6 +306,10 @@ class DemoPolicy(PickPlaceOracle):
 
 PolicyKind = Literal["oracle", "demo"]
 
+LATER_NOISE_SETTINGS: dict[str, Any] = {"place_rejudge_prob": 0.0}
+""":class:`DemoConfig` settings that episode folders recorded before them do not name, with the value
+that changes nothing."""
+
 
 def make_policy(
     task: str,
@@ -329,11 +333,14 @@ def make_policy(
 
 
 def policy_settings(policy: PickPlaceOracle) -> dict[str, Any]:
-    """JSON-able description of a scripted policy (for dataset metadata)."""
+    """JSON-able description of a scripted policy (for dataset metadata). A setting added after folders
+    were recorded (:data:`LATER_NOISE_SETTINGS`) is left out at its default value, which records no
+    change, so those folders' metadata still match and they can be resumed."""
     out: dict[str, Any] = {"kind": "demo" if isinstance(policy, DemoPolicy) else "oracle"}
     out["oracle"] = asdict(policy.cfg)
     if isinstance(policy, DemoPolicy):
-        out["noise"] = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(policy.noise).items()}
+        noise = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(policy.noise).items()}
+        out["noise"] = {k: v for k, v in noise.items() if LATER_NOISE_SETTINGS.get(k, object()) != v}
     return out
 
 
