@@ -193,8 +193,17 @@ def test_state_runs_are_the_tasks_state_recipe_every_seed_alike_and_parse_to_it(
     assert ran == dataclasses.replace(built, seed=3, run_name="q3", progress=False)
     assert (ran.act_cem_iterations, ran.act_cem_min_std) == (5, 0.005)
     assert [" ".join(a) for a in recipe.collect_args(c)] == [
-        "--task MVInsertion-v1 --out runs/s/demos_state --episodes 1000 --state --no-progress"
-    ]
+        "--task MVInsertion-v1 --noise.place-rejudge-prob 1.0 --out runs/s/demos_state --episodes 1000 --state "
+        "--no-progress"
+    ]  # the state recipe's demonstrator judges the target again as it descends
+    assert c.training_settings()["demo_rejudge"] == 1.0
+    plain = config(["--state", "--task", "MVInsertion-v1", "--out", "runs/s", "--demo-rejudge", "0"])
+    assert recipe.collect_args(plain)[0][:3] == ["--task", "MVInsertion-v1", "--out"]
+    assert "demo_rejudge" not in plain.training_settings()  # as a folder from before the setting holds
+    assert "demo_rejudge" not in config(["--state", "--demos-from", "runs/d"]).training_settings()
+    assert (
+        "demo_rejudge" not in config([]).training_settings()
+    )  # the image recipe's demonstrator is unchanged
     assert " ".join(recipe.evaluate_args(c)) == (
         "--run runs/s/q0 --ensemble runs/s/q1 runs/s/q2 runs/s/q3 runs/s/q4 --episodes 200 --seed 4000000 "
         "--out runs/s/eval_ensemble --no-progress"
@@ -218,6 +227,12 @@ def test_state_runs_are_the_tasks_state_recipe_every_seed_alike_and_parse_to_it(
         (["--state", "--demos-from", "{tmp}"], "--demos-from {tmp} lacks demos_state, stages.csv; give"),
         (["--encoder", "state_mlp"], "unknown image encoder 'state_mlp'; valid encoders are sv_shoulder, "),
         (["--demos", "0"], "--demos must be >= 1, got 0"),
+        (["--state", "--demo-rejudge", "1.5"], "--demo-rejudge must be a chance in [0, 1], got 1.5"),
+        (["--state", "--demo-rejudge", "nan"], "--demo-rejudge must be a chance in [0, 1], got nan"),
+        (
+            ["--demos-from", "{tmp}", "--demo-rejudge", "1"],
+            "--demo-rejudge records demonstrations; with --demos-from",
+        ),
         (["--q-seeds", "0"], "--q-seeds must be >= 1, got 0"),
         (["--pretrain-updates", "-1"], "--pretrain-updates must be >= 1, got -1"),
         (["--eval-episodes", "0"], "--eval-episodes must be >= 1, got 0"),

@@ -103,6 +103,11 @@ class RecipeConfig:
     subset of the encoder's views); default all the encoder's views together."""
     pretrained_from: str | None = None
     """A pretrained run whose frozen read-out every seed, q0 included, Q-learns on (no pretraining)."""
+    demo_rejudge: float | None = None
+    """Chance per demonstration that the demonstrator judges the target again as it starts to descend
+    (mv-collect --noise.place-rejudge-prob: a fresh place error, so its data hold sideways corrections
+    over the target at an unchanged success rate); default 1.0 with --state, 0 for the image recipe.
+    Not with --demos-from (the demonstrations are that folder's)."""
     demos_from: str | None = None
     """An earlier mv-recipe output folder whose demonstrations (demos_rgb, demos_state) are used
     instead of recording new ones; its collect time is counted as this job's."""
@@ -139,6 +144,13 @@ class RecipeConfig:
     @property
     def num_demos(self) -> int:
         return self.demos if self.demos is not None else (1000 if self.state else 300)
+
+    @property
+    def rejudge(self) -> float:
+        """The demonstrations' place_rejudge_prob (0 with --demos-from: this job records none)."""
+        if self.demo_rejudge is not None:
+            return self.demo_rejudge
+        return 1.0 if self.state and not self.demos_from else 0.0
 
     @property
     def train_eval(self) -> int:
@@ -224,6 +236,8 @@ class RecipeConfig:
             "pretrained_from": self.pretrained_from,
             "demos_from": self.demos_from,
         }
+        if self.rejudge:  # named only when set, so a folder from before the setting still resumes
+            out["demo_rejudge"] = self.rejudge
         return {**out, "state": True} if self.state else out  # an image folder's file is as it was
 
 
@@ -264,7 +278,8 @@ def qlearn_args(cfg: RecipeConfig, k: int) -> list[str]:
 
 def collect_args(cfg: RecipeConfig) -> list[list[str]]:
     """The mv-collect argument lists of the collect stage (none when --demos-from's are used as they are)."""
-    out, common, n = cfg.output, ["--task", cfg.task], str(cfg.num_demos)
+    out, n = cfg.output, str(cfg.num_demos)
+    common = ["--task", cfg.task] + (["--noise.place-rejudge-prob", str(cfg.rejudge)] if cfg.rejudge else [])
     state = [*common, "--out", f"{out}/demos_state", "--episodes", n, "--state", "--no-progress"]
     if cfg.state:
         return [] if cfg.demos_from else [state]
@@ -333,6 +348,13 @@ def validate(cfg: RecipeConfig) -> None:
     for flag, (value, least) in counts.items():
         if value < least:
             raise ValueError(f"{flag} must be >= {least}, got {value}")
+    if cfg.demo_rejudge is not None:
+        if cfg.demos_from:
+            raise ValueError(
+                "--demo-rejudge records demonstrations; with --demos-from they are that folder's"
+            )
+        if not 0.0 <= cfg.demo_rejudge <= 1.0:  # NaN fails too
+            raise ValueError(f"--demo-rejudge must be a chance in [0, 1], got {cfg.demo_rejudge}")
     if cfg.print_args is not None and not 0 <= cfg.print_args < cfg.q_seeds:
         raise ValueError(
             f"--print-args must name a run from 0 to {cfg.q_seeds - 1} (--q-seeds), got {cfg.print_args}"
