@@ -114,10 +114,22 @@ def _pretrains(cfg: TrainConfig) -> bool:
     return cfg.pretrain_updates > 0
 
 
-STATE_DEMOS = Need(
-    "demo_dir",
-    "a folder of state demonstrations, e.g. mv-collect --task {task} --state --episodes 1000 --out DIR",
-)
+STATE_DEMO_REJUDGE: dict[str, float] = {"MVInsertion-v1": 1.0}
+"""``place_rejudge_prob`` of the demonstrations a task's state recipe learns from, where it was measured
+to pay (``mv-collect --noise.place-rejudge-prob``; ``mv-recipe --state`` records them so): on
+Insertion the demonstrator then corrects over the slot, at an unchanged success rate. Other tasks: 0."""
+
+
+def state_demos(task: str) -> Need:
+    """The state recipe's --demo-dir, and how to record it for ``task``."""
+    p = STATE_DEMO_REJUDGE.get(task, 0.0)
+    rejudge = f" --noise.place-rejudge-prob {p}" if p else ""
+    return Need(
+        "demo_dir",
+        f"a folder of state demonstrations, e.g. mv-collect --task {{task}} --state --episodes 1000{rejudge} --out DIR",
+    )
+
+
 IMAGE_DEMOS = Need(
     "demo_dir",
     "a folder of image demonstrations, e.g. mv-collect --task {task} --episodes 300 --no-depth --out DIR "
@@ -277,7 +289,7 @@ def _task_recipes() -> list[Recipe]:
                 f"{paper} ({task}) from privileged object positions ({state['encoder']}, a diagnosis "
                 "of the RL recipe): the offline phase on 1,000 state demonstrations",
                 state,
-                (STATE_DEMOS,),
+                (state_demos(task),),
                 state_command(task),
                 STATE_SOURCES[task],
             )

@@ -201,9 +201,12 @@ def test_state_runs_are_the_tasks_state_recipe_every_seed_alike_and_parse_to_it(
     assert recipe.collect_args(plain)[0][:3] == ["--task", "MVInsertion-v1", "--out"]
     assert "demo_rejudge" not in plain.training_settings()  # as a folder from before the setting holds
     assert "demo_rejudge" not in config(["--state", "--demos-from", "runs/d"]).training_settings()
-    assert (
-        "demo_rejudge" not in config([]).training_settings()
-    )  # the image recipe's demonstrator is unchanged
+    image = config([])  # the image recipe's demonstrator is unchanged
+    assert "demo_rejudge" not in image.training_settings()
+    for task in ("MVStackLarge-v1", "MVStackSmall-v1"):  # not measured to pay there: recorded as before
+        other = config(["--state", "--task", task, "--out", "runs/s"])
+        assert "--noise.place-rejudge-prob" not in recipe.collect_args(other)[0], task
+        assert "demo_rejudge" not in other.training_settings()
     assert " ".join(recipe.evaluate_args(c)) == (
         "--run runs/s/q0 --ensemble runs/s/q1 runs/s/q2 runs/s/q3 runs/s/q4 --episodes 200 --seed 4000000 "
         "--out runs/s/eval_ensemble --no-progress"

@@ -119,6 +119,11 @@ def test_bad_recipe_arguments_are_one_line_naming_the_valid_recipes(capsys):
         "recipe stack-large-state needs --demo-dir" in err
         and "mv-collect --task MVStackLarge-v1 --state" in err
     )
+    assert main(["--recipe", "insertion-state"]) == 2  # its demonstrator judges the slot again
+    assert (
+        "mv-collect --task MVInsertion-v1 --state --episodes 1000 --noise.place-rejudge-prob 1.0"
+        in one_line(capsys)
+    )
     assert main(["--recipe", "insertion-image", "--demo-dir", "d"]) == 2
     assert "recipe insertion-image needs --pretrain-state-dir" in one_line(capsys)
 

@@ -106,7 +106,8 @@ class RecipeConfig:
     demo_rejudge: float | None = None
     """Chance per demonstration that the demonstrator judges the target again as it starts to descend
     (mv-collect --noise.place-rejudge-prob: a fresh place error, so its data hold sideways corrections
-    over the target at an unchanged success rate); default 1.0 with --state, 0 for the image recipe.
+    over the target at an unchanged success rate); default with --state the task's state recipe's
+    (mv_maniskill.recipes.STATE_DEMO_REJUDGE: 1.0 on Insertion, 0 elsewhere), 0 for the image recipe.
     Not with --demos-from (the demonstrations are that folder's)."""
     demos_from: str | None = None
     """An earlier mv-recipe output folder whose demonstrations (demos_rgb, demos_state) are used
@@ -148,9 +149,11 @@ class RecipeConfig:
     @property
     def rejudge(self) -> float:
         """The demonstrations' place_rejudge_prob (0 with --demos-from: this job records none)."""
+        from mv_maniskill.recipes import STATE_DEMO_REJUDGE
+
         if self.demo_rejudge is not None:
             return self.demo_rejudge
-        return 1.0 if self.state and not self.demos_from else 0.0
+        return STATE_DEMO_REJUDGE.get(self.task, 0.0) if self.state and not self.demos_from else 0.0
 
     @property
     def train_eval(self) -> int:
