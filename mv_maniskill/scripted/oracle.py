@@ -247,7 +247,8 @@ class DemoPolicy(PickPlaceOracle):
         self.pick_err = np.zeros((num_envs, 3))
         self.place_err = np.zeros((num_envs, 3))
         self.rejudged_err = np.full((num_envs, 2), np.nan)
-        """The place error (x, y) from the descent on, NaN where the episode keeps its first one."""
+        """The place error (x, y) from the descent's second step on (its first step still aims by the first
+        error), NaN where the episode keeps its first one."""
         self.drop_at = np.full(num_envs, np.inf)
         self.carry_from = np.zeros((num_envs, 2))
 
