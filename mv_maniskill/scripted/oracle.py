@@ -216,14 +216,11 @@ class DemoConfig:
             v = getattr(self, name)
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
-        for name in ("drop_prob", "place_rejudge_prob"):
+        for name in ("miss_grasp_prob", "drop_prob", "early_release_prob", "place_rejudge_prob"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {v!r}")
         for name in ("miss_grasp", "early_release"):
-            p = getattr(self, f"{name}_prob")
-            if not 0.0 <= p <= 1.0:
-                raise ValueError(f"{name}_prob must be in [0, 1], got {p!r}")
             lo, hi = getattr(self, f"{name}_height")
             if not 0.0 <= lo <= hi:
                 raise ValueError(f"{name}_height must be (low, high) with 0 <= low <= high, got {(lo, hi)!r}")
