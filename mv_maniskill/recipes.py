@@ -114,15 +114,28 @@ def _pretrains(cfg: TrainConfig) -> bool:
     return cfg.pretrain_updates > 0
 
 
-STATE_DEMO_REJUDGE: dict[str, float] = {"MVInsertion-v1": 1.0}
-"""``place_rejudge_prob`` of the demonstrations a task's state recipe learns from, where it was measured
-to pay (``mv-collect --noise.place-rejudge-prob``; ``mv-recipe --state`` records them so): on
-Insertion the demonstrator then corrects over the slot, at an unchanged success rate. Other tasks: 0."""
+STATE_ENSEMBLES: dict[str, dict[str, Any]] = {
+    # demonstrations that correct over the slot (the demonstrator judges its place target again as it
+    # starts to descend): ten seeds 56.5 -> 65.5 % on Insertion, at an unchanged demonstrator rate
+    "MVInsertion-v1": dict(q_seeds=5, demo_rejudge=(1.0,)),
+    # five seeds on the plain demonstrations and five on the same episodes rejudged, one ensemble:
+    # 85.5 % of 200 unused episodes, each half alone well below
+    "MVStackSmall-v1": dict(q_seeds=10, demo_rejudge=(0.0, 1.0)),
+}
+"""What ``mv-recipe --state`` trains for a task where it differs from five seeds on one folder of
+plain demonstrations: ``q_seeds`` runs, and one folder of the same episodes per ``demo_rejudge``
+value (``mv-collect --noise.place-rejudge-prob``), run qK learning from folder K mod their number
+(docs/results.md, "A demonstrator that corrects over the slot")."""
+
+
+def state_ensemble(task: str) -> dict[str, Any]:
+    """``q_seeds`` and ``demo_rejudge`` of ``mv-recipe --state`` on ``task`` (:data:`STATE_ENSEMBLES`)."""
+    return {"q_seeds": 5, "demo_rejudge": (0.0,), **STATE_ENSEMBLES.get(task, {})}
 
 
 def state_demos(task: str) -> Need:
     """The state recipe's --demo-dir, and how to record it for ``task``."""
-    p = STATE_DEMO_REJUDGE.get(task, 0.0)
+    p = state_ensemble(task)["demo_rejudge"][0]  # one run learns from the first folder
     rejudge = f" --noise.place-rejudge-prob {p}" if p else ""
     return Need(
         "demo_dir",

@@ -203,10 +203,34 @@ def test_state_runs_are_the_tasks_state_recipe_every_seed_alike_and_parse_to_it(
     assert "demo_rejudge" not in config(["--state", "--demos-from", "runs/d"]).training_settings()
     image = config([])  # the image recipe's demonstrator is unchanged
     assert "demo_rejudge" not in image.training_settings()
-    for task in ("MVStackLarge-v1", "MVStackSmall-v1"):  # not measured to pay there: recorded as before
-        other = config(["--state", "--task", task, "--out", "runs/s"])
-        assert "--noise.place-rejudge-prob" not in recipe.collect_args(other)[0], task
-        assert "demo_rejudge" not in other.training_settings()
+    # Stacking I: not measured to pay there, recorded as before
+    large = config(["--state", "--task", "MVStackLarge-v1", "--out", "runs/s"])
+    (plain_args,) = recipe.collect_args(large)
+    assert "--noise.place-rejudge-prob" not in plain_args
+    assert "demo_rejudge" not in large.training_settings() and large.num_seeds == 5
+    # Stacking II: both demonstrators, five seeds each
+    small = config(["--state", "--task", "MVStackSmall-v1", "--out", "runs/s"])
+    small_args = recipe.collect_args(small)
+    assert [a[a.index("--out") + 1] for a in small_args] == ["runs/s/demos_state", "runs/s/demos_state_1"]
+    assert "--noise.place-rejudge-prob" not in small_args[0]
+    assert small.training_settings()["demo_rejudge"] == [0.0, 1.0] and small.num_seeds == 10
+    # one folder of the same episodes per --demo-rejudge value, the runs taking them in turn
+    mixed = config(["--state", "--task", "MVStackSmall-v1", "--out", "runs/m", "--q-seeds", "3"]
+                   + ["--demo-rejudge", "0", "1"])  # fmt: skip
+    assert [" ".join(a) for a in recipe.collect_args(mixed)] == [
+        "--task MVStackSmall-v1 --out runs/m/demos_state --episodes 1000 --state --no-progress",
+        "--task MVStackSmall-v1 --noise.place-rejudge-prob 1.0 --out runs/m/demos_state_1 --episodes 1000 --state "
+        "--no-progress",
+    ]
+    # each folder's runs are its seeds 0, 1, ...
+    runs = [parse(recipe.qlearn_args(mixed, k)) for k in range(3)]
+    assert [(r.demo_dir, r.seed, r.run_name) for r in runs] == [
+        (Path("runs/m/demos_state"), 0, "q0"),
+        (Path("runs/m/demos_state_1"), 0, "q1"),
+        (Path("runs/m/demos_state"), 1, "q2"),
+    ]
+    assert mixed.training_settings()["demo_rejudge"] == [0.0, 1.0]
+    assert recipe.collect_args(config(["--state", "--demos-from", "runs/d", "--q-seeds", "2"])) == []
     assert " ".join(recipe.evaluate_args(c)) == (
         "--run runs/s/q0 --ensemble runs/s/q1 runs/s/q2 runs/s/q3 runs/s/q4 --episodes 200 --seed 4000000 "
         "--out runs/s/eval_ensemble --no-progress"
@@ -230,8 +254,22 @@ def test_state_runs_are_the_tasks_state_recipe_every_seed_alike_and_parse_to_it(
         (["--state", "--demos-from", "{tmp}"], "--demos-from {tmp} lacks demos_state, stages.csv; give"),
         (["--encoder", "state_mlp"], "unknown image encoder 'state_mlp'; valid encoders are sv_shoulder, "),
         (["--demos", "0"], "--demos must be >= 1, got 0"),
-        (["--state", "--demo-rejudge", "1.5"], "--demo-rejudge must be a chance in [0, 1], got 1.5"),
-        (["--state", "--demo-rejudge", "nan"], "--demo-rejudge must be a chance in [0, 1], got nan"),
+        (
+            ["--state", "--demo-rejudge", "1.5"],
+            "each --demo-rejudge value must be a chance in [0, 1], got 1.5",
+        ),
+        (
+            ["--state", "--demo-rejudge", "0", "nan"],
+            "each --demo-rejudge value must be a chance in [0, 1], got 0.0 nan",
+        ),
+        (
+            ["--demo-rejudge", "0", "1"],
+            "--demo-rejudge 0.0 1.0: one folder per value is for --state; the image",
+        ),
+        (
+            ["--state", "--demo-rejudge", "0", "1", "--q-seeds", "1"],
+            "--demo-rejudge records 2 demonstration folders but --q-seeds 1 trains fewer runs",
+        ),
         (
             ["--demos-from", "{tmp}", "--demo-rejudge", "1"],
             "--demo-rejudge records demonstrations; with --demos-from",
@@ -404,6 +442,7 @@ def test_the_recipe_runs_every_stage_resumes_after_a_kill_and_skips_what_it_fini
 def test_the_state_recipe_runs_its_stages_and_evaluates_the_seeds_as_one_ensemble(tmp_path):
     out = tmp_path / "job"
     argv = ["--state", "--demos", "12", "--q-seeds", "2", "--offline-updates", "2", "--eval-episodes", "1"]
+    argv += ["--demo-rejudge", "0", "1"]  # two folders of the same episodes, one run on each
     job = subprocess.run(
         [sys.executable, "-m", "mv_maniskill.cli.recipe", *argv, "--out", str(out)],
         cwd=ROOT,
@@ -416,10 +455,14 @@ def test_the_state_recipe_runs_its_stages_and_evaluates_the_seeds_as_one_ensembl
     rows = stage_rows(out)
     assert list(rows) == ["collect", "seeds", "training", "evaluate_4000000_state"]
     assert int(rows["training"][0]) == int(rows["collect"][0]) + int(rows["seeds"][0])
-    assert len(list((out / "demos_state").glob("episode_*.npz"))) == 12
-    for k in range(2):
+    for folder, rejudge in (("demos_state", None), ("demos_state_1", 1.0)):
+        assert len(list((out / folder).glob("episode_*.npz"))) == 12
+        meta = json.loads((out / folder / "meta.json").read_text())
+        assert (meta["seed"], meta["policy"]["noise"].get("place_rejudge_prob")) == (0, rejudge)
+    for k, folder in enumerate(("demos_state", "demos_state_1")):
         saved = json.loads((out / f"q{k}" / "config.json").read_text())
-        assert (saved["recipe"], saved["encoder"], saved["seed"]) == ("stack-large-state", "state_mlp", k)
+        assert (saved["recipe"], saved["encoder"], saved["seed"]) == ("stack-large-state", "state_mlp", 0)
+        assert Path(saved["demo_dir"]) == out / folder
     assert json.loads((out / "eval_ensemble" / "ensemble.json").read_text())["members"] == ["../q0", "../q1"]
     (row,) = read_csv(
         out / "eval_ensemble" / "eval_subsets.csv", ("views", "episodes", "seed"), "eval_subsets.csv"

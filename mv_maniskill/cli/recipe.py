@@ -8,7 +8,7 @@ Example::
     mv-recipe --task MVInsertion-v1 --out runs/recipe_ins_300
     mv-recipe --offline-updates 2500 --pretrained-from runs/recipe_sl_300/q0 --out runs/recipe_sl_300_u2500
     mv-recipe --print-args 1                                             (run q1's mv-train arguments)
-    mv-recipe --state --task MVInsertion-v1 --out runs/recipe_ins_state   (privileged state, 5 seeds)
+    mv-recipe --state --task MVStackSmall-v1 --out runs/recipe_ss_state   (privileged state, the task's 10 seeds)
 
 The stages, each a row of ``OUT/stages.csv`` (``stage,seconds,status``, rewritten atomically):
 
@@ -26,7 +26,7 @@ The stages, each a row of ``OUT/stages.csv`` (``stage,seconds,status``, rewritte
 
 The row ``training`` (status ``total``) sums stages 1-3. Every run is ``mv-train --recipe
 stack-large-image`` with the flags that vary here (its log is ``OUT/qK.log``, appended to when it
-resumes); run qK gets seed ``--seed-base + K``. Single-view encoders get twice the pretraining and Q-learning updates, as in
+resumes); run qK gets seed ``--seed-base + K`` (``--state`` with F folders: K div F). Single-view encoders get twice the pretraining and Q-learning updates, as in
 the paper, unless ``--pretrain-updates`` / ``--offline-updates`` are given. The same command run
 again skips the stages ``stages.csv`` records as done and resumes the others: a collection fills
 its folder up, a run with a checkpoint resumes from it (a pretraining from its last report). A
@@ -37,9 +37,12 @@ writes an output folder at a time.
 
 ``--state`` runs the task's state recipe (``mv-train --recipe {insertion,stack-small,stack-large}-state``:
 privileged object positions, a diagnosis of the RL recipe, never a paper result) through the same
-stages: ``collect`` records ``--demos`` (default 1,000) state demonstrations (``OUT/demos_state``),
-``seeds`` trains the runs q0 .. q{N-1} alike, two at a time (no pretraining), and the evaluation
-acts with the recipe's CEM (default 200 episodes from seed 4,000,000, the state figures' scenes).
+stages: ``collect`` records ``--demos`` (default 1,000) state demonstrations (``OUT/demos_state``;
+with several ``--demo-rejudge`` values the same episodes once per value, ``OUT/demos_state_1``, ...),
+``seeds`` trains the runs q0 .. q{N-1} alike, two at a time (no pretraining; run qK on folder K mod
+their number), and the evaluation acts with the recipe's CEM (default 200 episodes from seed
+4,000,000, the state figures' scenes). The seeds and folders default to the task's
+(``mv_maniskill.recipes.STATE_ENSEMBLES``).
 """
 
 from __future__ import annotations
@@ -83,13 +86,15 @@ class RecipeConfig:
     mv_qagg; with --state a state_mlp* encoder, default the state recipe's."""
     pretrain_updates: int | None = None
     """Pretraining steps of run q0 (default 16,000; 32,000 for the single-view encoders)."""
-    q_seeds: int = 5
-    """Q-learning runs q0 .. q{N-1}, evaluated as one ensemble."""
+    q_seeds: int | None = None
+    """Q-learning runs q0 .. q{N-1}, evaluated as one ensemble; default 5, with --state the task's
+    (mv_maniskill.recipes.STATE_ENSEMBLES)."""
     offline_updates: int | None = None
     """Offline Q-learning updates of every run (default 5,000; 10,000 for the single-view encoders)."""
     seed_base: int = 0
-    """Run qK gets --seed SEED_BASE+K: another value makes another training seed of the same recipe
-    (other initial weights and batches for the pretraining and every Q-learning seed)."""
+    """Run qK gets --seed SEED_BASE+K (with --state and F demonstration folders SEED_BASE + K div F):
+    another value makes another training seed of the same recipe (other initial weights and batches
+    for the pretraining and every Q-learning seed)."""
     train_eval_episodes: int | None = None
     """Greedy episodes of each Q-learning run's own evaluations (mv-train --eval-episodes); default
     20, with --state the state recipe's (2: its score is the ensemble's evaluation)."""
@@ -103,12 +108,13 @@ class RecipeConfig:
     subset of the encoder's views); default all the encoder's views together."""
     pretrained_from: str | None = None
     """A pretrained run whose frozen read-out every seed, q0 included, Q-learns on (no pretraining)."""
-    demo_rejudge: float | None = None
+    demo_rejudge: tuple[float, ...] | None = None
     """Chance per demonstration that the demonstrator judges the target again as it starts to descend
     (mv-collect --noise.place-rejudge-prob: a fresh place error, so its data hold sideways corrections
-    over the target at an unchanged success rate); default with --state the task's state recipe's
-    (mv_maniskill.recipes.STATE_DEMO_REJUDGE: 1.0 on Insertion, 0 elsewhere), 0 for the image recipe.
-    Not with --demos-from (the demonstrations are that folder's)."""
+    over the target at an unchanged success rate); default with --state the task's
+    (mv_maniskill.recipes.STATE_ENSEMBLES), 0 for the image recipe. With --state several values
+    record one folder of the same episodes for each (demos_state, demos_state_1, ...) and run qK learns
+    from folder K mod their number. Not with --demos-from (the demonstrations are that folder's)."""
     demos_from: str | None = None
     """An earlier mv-recipe output folder whose demonstrations (demos_rgb, demos_state) are used
     instead of recording new ones; its collect time is counted as this job's."""
@@ -143,17 +149,32 @@ class RecipeConfig:
         return self.state_preset().encoder if self.state else "mv_dropout"
 
     @property
+    def num_seeds(self) -> int:
+        """The Q-learning runs (--q-seeds, or its default)."""
+        from mv_maniskill.recipes import state_ensemble
+
+        if self.q_seeds is not None:
+            return self.q_seeds
+        return state_ensemble(self.task)["q_seeds"] if self.state else 5
+
+    @property
     def num_demos(self) -> int:
         return self.demos if self.demos is not None else (1000 if self.state else 300)
 
     @property
-    def rejudge(self) -> float:
-        """The demonstrations' place_rejudge_prob (0 with --demos-from: this job records none)."""
-        from mv_maniskill.recipes import STATE_DEMO_REJUDGE
+    def rejudges(self) -> tuple[float, ...]:
+        """The place_rejudge_prob of each demonstration folder ((0,) with --demos-from: this job records none)."""
+        from mv_maniskill.recipes import state_ensemble
 
         if self.demo_rejudge is not None:
-            return self.demo_rejudge
-        return STATE_DEMO_REJUDGE.get(self.task, 0.0) if self.state and not self.demos_from else 0.0
+            return tuple(self.demo_rejudge)
+        return state_ensemble(self.task)["demo_rejudge"] if self.state and not self.demos_from else (0.0,)
+
+    @property
+    def state_demo_dirs(self) -> list[str]:
+        """The state demonstration folders, one per --demo-rejudge value (the first from --demos-from)."""
+        more = [f"{self.output}/demos_state_{k}" for k in range(1, len(self.rejudges))]
+        return [f"{self.demo_source}/demos_state", *more]
 
     @property
     def train_eval(self) -> int:
@@ -205,12 +226,25 @@ class RecipeConfig:
     @property
     def demo_images(self) -> str:
         """The demonstrations every run learns from: images (sv_rgbd's, with depth, are its own), or
-        with --state the state episodes."""
+        with --state the first folder of state episodes (run qK's: :meth:`run_demos`)."""
         if self.state:
-            return f"{self.demo_source}/demos_state"
+            return self.state_demo_dirs[0]
         if self.model == "sv_rgbd":
             return f"{self.output}/demos_rgbd"
         return f"{self.demo_source}/demos_rgb"
+
+    def run_demos(self, k: int) -> str:
+        """The demonstrations run qK learns from: with --state folder K mod their number."""
+        if self.state:
+            dirs = self.state_demo_dirs
+            return dirs[k % len(dirs)]
+        return self.demo_images
+
+    def run_seed(self, k: int) -> int:
+        """Run qK's training seed: SEED_BASE + K, with several demonstration folders SEED_BASE + K div
+        their number, so each folder's runs are its seeds 0, 1, ... (the ensemble of one job per folder)."""
+        folders = len(self.state_demo_dirs) if self.state else 1
+        return self.seed_base + k // folders
 
     @property
     def eval_subsets(self) -> tuple[str, ...]:
@@ -232,15 +266,16 @@ class RecipeConfig:
             "demos": self.num_demos,
             "encoder": self.model,
             "pretrain_updates": self.pretrain,
-            "q_seeds": self.q_seeds,
+            "q_seeds": self.num_seeds,
             "offline_updates": self.offline,
             "seed_base": self.seed_base,
             "train_eval_episodes": self.train_eval,
             "pretrained_from": self.pretrained_from,
             "demos_from": self.demos_from,
         }
-        if self.rejudge:  # named only when set, so a folder from before the setting still resumes
-            out["demo_rejudge"] = self.rejudge
+        rejudges = self.rejudges
+        if rejudges != (0.0,):  # named only when set, so a folder from before the setting still resumes
+            out["demo_rejudge"] = rejudges[0] if len(rejudges) == 1 else list(rejudges)
         return {**out, "state": True} if self.state else out  # an image folder's file is as it was
 
 
@@ -259,8 +294,8 @@ def qlearn_args(cfg: RecipeConfig, k: int) -> list[str]:
     if cfg.state:  # every seed alike: the state recipe on the state demonstrations
         return [
             "--recipe", cfg.state_recipe, "--task", cfg.task, "--encoder", cfg.model, "--demo-dir",
-            cfg.demo_images, "--offline-updates", str(cfg.offline), "--eval-episodes", str(cfg.train_eval),
-            "--no-progress", "--seed", str(cfg.seed_base + k), "--output-dir", out, "--run-name", f"q{k}",
+            cfg.run_demos(k), "--offline-updates", str(cfg.offline), "--eval-episodes", str(cfg.train_eval),
+            "--no-progress", "--seed", str(cfg.run_seed(k)), "--output-dir", out, "--run-name", f"q{k}",
         ]  # fmt: skip
     if k == 0 and not cfg.pretrained_from:  # q0 pretrains the read-out the others start from
         start = [
@@ -274,7 +309,7 @@ def qlearn_args(cfg: RecipeConfig, k: int) -> list[str]:
     return [
         "--recipe", RECIPE, "--task", cfg.task, "--encoder", cfg.model, *encoder_args(cfg.model),
         "--demo-dir", cfg.demo_images, *start, "--offline-updates", str(cfg.offline),
-        "--eval-episodes", str(cfg.train_eval), "--no-progress", "--seed", str(cfg.seed_base + k),
+        "--eval-episodes", str(cfg.train_eval), "--no-progress", "--seed", str(cfg.run_seed(k)),
         "--output-dir", out, "--run-name", f"q{k}",
     ]  # fmt: skip
 
@@ -282,10 +317,18 @@ def qlearn_args(cfg: RecipeConfig, k: int) -> list[str]:
 def collect_args(cfg: RecipeConfig) -> list[list[str]]:
     """The mv-collect argument lists of the collect stage (none when --demos-from's are used as they are)."""
     out, n = cfg.output, str(cfg.num_demos)
-    common = ["--task", cfg.task] + (["--noise.place-rejudge-prob", str(cfg.rejudge)] if cfg.rejudge else [])
+
+    def rejudged(p: float) -> list[str]:
+        return ["--task", cfg.task] + (["--noise.place-rejudge-prob", str(p)] if p else [])
+
+    common = rejudged(cfg.rejudges[0])
     state = [*common, "--out", f"{out}/demos_state", "--episodes", n, "--state", "--no-progress"]
     if cfg.state:
-        return [] if cfg.demos_from else [state]
+        more = [
+            [*rejudged(p), "--out", d, "--episodes", n, "--state", "--no-progress"]
+            for p, d in zip(cfg.rejudges[1:], cfg.state_demo_dirs[1:])
+        ]
+        return [] if cfg.demos_from else [state, *more]
     if cfg.model == "sv_rgbd":
         rgbd = [*common, "--out", cfg.demo_images, "--episodes", n, "--cameras", "shoulder"]
         return [[*rgbd, "--no-progress"]] + ([] if cfg.demos_from else [state])
@@ -298,7 +341,7 @@ def collect_args(cfg: RecipeConfig) -> list[list[str]]:
 def evaluate_args(cfg: RecipeConfig) -> list[str]:
     """The mv-eval arguments of the evaluation stage: run q0 with the other seeds as one ensemble."""
     out = cfg.output
-    members = [f"{out}/q{k}" for k in range(1, cfg.q_seeds)]
+    members = [f"{out}/q{k}" for k in range(1, cfg.num_seeds)]
     args = ["--run", f"{out}/q0"]
     if members:
         args += ["--ensemble", *members]
@@ -340,7 +383,7 @@ def validate(cfg: RecipeConfig) -> None:
             )
     counts = {
         "--demos": (cfg.num_demos, 1),
-        "--q-seeds": (cfg.q_seeds, 1),
+        "--q-seeds": (cfg.num_seeds, 1),
         "--pretrain-updates": (cfg.pretrain, 0 if cfg.state else 1),
         "--offline-updates": (cfg.offline, 0),
         "--seed-base": (cfg.seed_base, 0),
@@ -356,11 +399,23 @@ def validate(cfg: RecipeConfig) -> None:
             raise ValueError(
                 "--demo-rejudge records demonstrations; with --demos-from they are that folder's"
             )
-        if not 0.0 <= cfg.demo_rejudge <= 1.0:  # NaN fails too
-            raise ValueError(f"--demo-rejudge must be a chance in [0, 1], got {cfg.demo_rejudge}")
-    if cfg.print_args is not None and not 0 <= cfg.print_args < cfg.q_seeds:
+        values = " ".join(str(p) for p in cfg.demo_rejudge)
+        if not cfg.demo_rejudge:
+            raise ValueError("--demo-rejudge needs at least one chance in [0, 1]")
+        if not all(0.0 <= p <= 1.0 for p in cfg.demo_rejudge):  # NaN fails too
+            raise ValueError(f"each --demo-rejudge value must be a chance in [0, 1], got {values}")
+        if len(cfg.demo_rejudge) > 1 and not cfg.state:
+            raise ValueError(
+                f"--demo-rejudge {values}: one folder per value is for --state; the image recipe records one"
+            )
+    if len(cfg.rejudges) > cfg.num_seeds:
         raise ValueError(
-            f"--print-args must name a run from 0 to {cfg.q_seeds - 1} (--q-seeds), got {cfg.print_args}"
+            f"--demo-rejudge records {len(cfg.rejudges)} demonstration folders but --q-seeds {cfg.num_seeds} "
+            "trains fewer runs; give at least one run per folder"
+        )
+    if cfg.print_args is not None and not 0 <= cfg.print_args < cfg.num_seeds:
+        raise ValueError(
+            f"--print-args must name a run from 0 to {cfg.num_seeds - 1} (--q-seeds), got {cfg.print_args}"
         )
     views = ("shoulder",) if cfg.single_view else interface.CAMERAS
     if cfg.state:
@@ -575,13 +630,13 @@ def run_recipe(cfg: RecipeConfig) -> Stages:
             1,
         )
         if cfg.state:  # no pretraining: every seed alike, two at a time
-            seeds = ("seeds", lambda: [qlearn_job(cfg, k) for k in range(cfg.q_seeds)], SEEDS_AT_ONCE)
+            seeds = ("seeds", lambda: [qlearn_job(cfg, k) for k in range(cfg.num_seeds)], SEEDS_AT_ONCE)
             plan = [collect, seeds, evaluate]
         else:
             plan = [
                 collect,
                 ("pretrain_q0", lambda: [qlearn_job(cfg, 0)], 1),
-                ("more_seeds", lambda: [qlearn_job(cfg, k) for k in range(1, cfg.q_seeds)], SEEDS_AT_ONCE),
+                ("more_seeds", lambda: [qlearn_job(cfg, k) for k in range(1, cfg.num_seeds)], SEEDS_AT_ONCE),
                 evaluate,
             ]
         for n, (stage, jobs, at_once) in enumerate(plan, start=1):
