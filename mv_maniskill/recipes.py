@@ -116,10 +116,11 @@ def _pretrains(cfg: TrainConfig) -> bool:
 
 STATE_ENSEMBLES: dict[str, dict[str, Any]] = {
     # demonstrations that correct over the slot (the demonstrator judges its place target again as it
-    # starts to descend): ten seeds 56.5 -> 65.5 % on Insertion, at an unchanged demonstrator rate
-    "MVInsertion-v1": dict(q_seeds=5, demo_rejudge=(1.0,)),
+    # starts to descend): ten seeds 56.5 -> 65.5 % on Insertion at an unchanged demonstrator rate;
+    # twenty 71.5 % (ten 65.5 / 68.5 %) of 200 episodes on two sets of seeds
+    "MVInsertion-v1": dict(q_seeds=20, demo_rejudge=(1.0,)),
     # five seeds on the plain demonstrations and five on the same episodes rejudged, one ensemble:
-    # 85.5 % of 200 unused episodes, each half alone well below
+    # 85.5 % of 200 unused episodes; the plain five 72.0 %, the rejudged five 79.5 %
     "MVStackSmall-v1": dict(q_seeds=10, demo_rejudge=(0.0, 1.0)),
 }
 """What ``mv-recipe --state`` trains for a task where it differs from five seeds on one folder of

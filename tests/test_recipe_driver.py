@@ -231,10 +231,12 @@ def test_state_runs_are_the_tasks_state_recipe_every_seed_alike_and_parse_to_it(
     ]
     assert mixed.training_settings()["demo_rejudge"] == [0.0, 1.0]
     assert recipe.collect_args(config(["--state", "--demos-from", "runs/d", "--q-seeds", "2"])) == []
+    assert c.num_seeds == 20  # Insertion's: twenty seeds on one folder
     assert " ".join(recipe.evaluate_args(c)) == (
-        "--run runs/s/q0 --ensemble runs/s/q1 runs/s/q2 runs/s/q3 runs/s/q4 --episodes 200 --seed 4000000 "
-        "--out runs/s/eval_ensemble --no-progress"
+        "--run runs/s/q0 --ensemble " + " ".join(f"runs/s/q{k}" for k in range(1, 20)) + " --episodes 200 "
+        "--seed 4000000 --out runs/s/eval_ensemble --no-progress"
     )  # no camera subsets: mv-eval acts with each run's own CEM
+    assert parse(recipe.qlearn_args(c, 19)).seed == 19
     assert c.evaluate_stage == "evaluate_4000000_state" and c.training_stages == ("collect", "seeds")
     assert c.training_settings()["state"] is True and "state" not in config([]).training_settings()
     assert recipe.collect_args(config(["--state", "--demos-from", "runs/d"])) == []
