@@ -117,7 +117,7 @@ def _pretrains(cfg: TrainConfig) -> bool:
 STATE_ENSEMBLES: dict[str, dict[str, Any]] = {
     # demonstrations that correct over the slot (the demonstrator judges its place target again as it
     # starts to descend): ten seeds 56.5 -> 65.5 % on Insertion at an unchanged demonstrator rate;
-    # twenty 71.5 % (ten 65.5 / 68.5 %) of 200 episodes on two sets of seeds
+    # twenty 75.0 % of 200 unused episodes, 71.5 % on two other sets where ten scored 65.5 / 68.5 %
     "MVInsertion-v1": dict(q_seeds=20, demo_rejudge=(1.0,)),
     # five seeds on the plain demonstrations and five on the same episodes rejudged, one ensemble:
     # 85.5 % of 200 unused episodes; the plain five 72.0 %, the rejudged five 79.5 %
@@ -126,7 +126,7 @@ STATE_ENSEMBLES: dict[str, dict[str, Any]] = {
 """What ``mv-recipe --state`` trains for a task where it differs from five seeds on one folder of
 plain demonstrations: ``q_seeds`` runs, and one folder of the same episodes per ``demo_rejudge``
 value (``mv-collect --noise.place-rejudge-prob``), run qK learning from folder K mod their number
-(docs/results.md, "A demonstrator that corrects over the slot")."""
+(docs/results.md, "A demonstrator that corrects over the slot", "Two demonstrators in one ensemble")."""
 
 
 def state_ensemble(task: str) -> dict[str, Any]:

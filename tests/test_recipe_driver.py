@@ -270,8 +270,13 @@ def test_state_runs_are_the_tasks_state_recipe_every_seed_alike_and_parse_to_it(
         ),
         (
             ["--state", "--demo-rejudge", "0", "1", "--q-seeds", "1"],
-            "--demo-rejudge records 2 demonstration folders but --q-seeds 1 trains fewer runs",
+            "--demo-rejudge 0.0 1.0 records 2 demonstration folders but --q-seeds 1 trains fewer runs",
         ),
+        (  # the task's default folders count too
+            ["--state", "--task", "MVStackSmall-v1", "--q-seeds", "1"],
+            "--demo-rejudge 0.0 1.0 records 2 demonstration folders but --q-seeds 1",
+        ),
+        (["--state", "--demo-rejudge"], "--demo-rejudge needs at least one chance in [0, 1]"),
         (
             ["--demos-from", "{tmp}", "--demo-rejudge", "1"],
             "--demo-rejudge records demonstrations; with --demos-from",

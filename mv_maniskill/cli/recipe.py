@@ -409,9 +409,10 @@ def validate(cfg: RecipeConfig) -> None:
                 f"--demo-rejudge {values}: one folder per value is for --state; the image recipe records one"
             )
     if len(cfg.rejudges) > cfg.num_seeds:
+        values = " ".join(str(p) for p in cfg.rejudges)
         raise ValueError(
-            f"--demo-rejudge records {len(cfg.rejudges)} demonstration folders but --q-seeds {cfg.num_seeds} "
-            "trains fewer runs; give at least one run per folder"
+            f"--demo-rejudge {values} records {len(cfg.rejudges)} demonstration folders but --q-seeds "
+            f"{cfg.num_seeds} trains fewer runs; give at least one run per folder, or fewer values"
         )
     if cfg.print_args is not None and not 0 <= cfg.print_args < cfg.num_seeds:
         raise ValueError(
