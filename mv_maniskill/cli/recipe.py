@@ -243,7 +243,7 @@ class RecipeConfig:
     def run_seed(self, k: int) -> int:
         """Run qK's training seed: SEED_BASE + K, with several demonstration folders SEED_BASE + K div
         their number, so each folder's runs are its seeds 0, 1, ... (the ensemble of one job per folder)."""
-        folders = len(self.state_demo_dirs) if self.state else 1
+        folders = len(self.rejudges) if self.state else 1
         return self.seed_base + k // folders
 
     @property
@@ -321,14 +321,13 @@ def collect_args(cfg: RecipeConfig) -> list[list[str]]:
     def rejudged(p: float) -> list[str]:
         return ["--task", cfg.task] + (["--noise.place-rejudge-prob", str(p)] if p else [])
 
+    def state_labels(p: float, folder: str) -> list[str]:
+        return [*rejudged(p), "--out", folder, "--episodes", n, "--state", "--no-progress"]
+
+    if cfg.state:  # one folder per --demo-rejudge value
+        return [] if cfg.demos_from else [state_labels(*a) for a in zip(cfg.rejudges, cfg.state_demo_dirs)]
     common = rejudged(cfg.rejudges[0])
-    state = [*common, "--out", f"{out}/demos_state", "--episodes", n, "--state", "--no-progress"]
-    if cfg.state:
-        more = [
-            [*rejudged(p), "--out", d, "--episodes", n, "--state", "--no-progress"]
-            for p, d in zip(cfg.rejudges[1:], cfg.state_demo_dirs[1:])
-        ]
-        return [] if cfg.demos_from else [state, *more]
+    state = state_labels(cfg.rejudges[0], f"{out}/demos_state")
     if cfg.model == "sv_rgbd":
         rgbd = [*common, "--out", cfg.demo_images, "--episodes", n, "--cameras", "shoulder"]
         return [[*rgbd, "--no-progress"]] + ([] if cfg.demos_from else [state])
